@@ -1,0 +1,183 @@
+"""Every message that crosses the bus or lands in a log, one pydantic model per kind.
+
+All carry ``seq`` (per sender and key, from 0) and ``stamp_ns`` (the sender's clock,
+integer ns; in ``simulate``, a fixed epoch plus sim time). Decoding is strict: unknown
+fields, wrong types and non-finite numbers are rejected.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from robots.errors import FormationError
+from robots.scenario import Scenario
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "SCHEMA_PREFIX",
+    "ErrorState",
+    "FormationCommand",
+    "LeaderStamp",
+    "Message",
+    "MessageError",
+    "Pose2D",
+    "ReferenceState",
+    "RobotMode",
+    "RobotState",
+    "ScenarioMessage",
+    "StartMessage",
+    "TickMessage",
+    "Twist2D",
+    "WheelSpeeds",
+    "decode",
+    "schema_name",
+]
+
+SCHEMA_PREFIX = "formation."
+M = TypeVar("M", bound=BaseModel)
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Seq = Annotated[int, Field(ge=0, lt=2**63)]
+StampNs = Annotated[int, Field(ge=0, lt=2**63)]
+Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")]
+RobotMode = Literal["waiting", "leading", "tracking", "holding", "stopped"]
+
+
+class MessageError(FormationError, ValueError):
+    """Bytes that are not a valid message of the expected kind."""
+
+
+class _Wire(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class Pose2D(_Wire):
+    """Axle-centre pose in the world frame; theta in (-pi, pi]."""
+
+    x_m: Finite
+    y_m: Finite
+    theta_rad: Finite
+
+
+class Twist2D(_Wire):
+    v_mps: Finite
+    omega_rad_s: Finite
+
+
+class WheelSpeeds(_Wire):
+    left_rad_s: Finite
+    right_rad_s: Finite
+
+
+class LeaderStamp(_Wire):
+    """Which leader state a follower's command was computed from."""
+
+    id: Name
+    seq: Seq
+    stamp_ns: StampNs
+
+
+class ReferenceState(_Wire):
+    l_m: Finite
+    phi_rad: Finite
+    dl_mps: Finite
+    dphi_rad_s: Finite
+
+
+class ErrorState(_Wire):
+    """Formation errors in the leader's body frame, e = l* - l; etheta = theta_j - theta_i."""
+
+    ex_m: Finite
+    ey_m: Finite
+    etheta_rad: Finite
+
+
+class RobotState(_Wire):
+    """A robot's state at ``sim_time_s`` and the command it applies from then on.
+
+    ``twist`` and ``wheels`` are after saturation; ``leader``, ``reference`` and
+    ``error`` are null for a robot with no leader.
+    """
+
+    robot_id: Name
+    seq: Seq
+    stamp_ns: StampNs
+    sim_time_s: Finite
+    mode: RobotMode
+    pose: Pose2D
+    twist: Twist2D
+    wheels: WheelSpeeds
+    saturated: bool = False
+    leader: LeaderStamp | None = None
+    reference: ReferenceState | None = None
+    error: ErrorState | None = None
+    rejected_messages: Annotated[int, Field(ge=0)] = 0
+
+
+class FormationCommand(_Wire):
+    """A formation change for one follower, starting at sim time ``start_s``.
+
+    A value left null is not touched.
+    """
+
+    seq: Seq
+    stamp_ns: StampNs
+    robot_id: Name
+    start_s: Finite
+    duration_s: Annotated[float, Field(ge=0.0, le=3600.0, allow_inf_nan=False)]
+    l_m: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] | None = None
+    phi_rad: Finite | None = None
+
+
+class ScenarioMessage(_Wire):
+    """The scenario of the run, so that every log describes itself."""
+
+    seq: Seq
+    stamp_ns: StampNs
+    fleet: Name
+    scenario: Scenario
+
+
+class StartMessage(_Wire):
+    """The common start instant: sim time 0 is wall time ``start_ns`` (Unix epoch ns)."""
+
+    seq: Seq
+    stamp_ns: StampNs
+    start_ns: StampNs
+    lockstep: bool
+
+
+class TickMessage(_Wire):
+    """Lockstep clock: every robot steps once to tick ``tick`` (sim time tick/rate)."""
+
+    seq: Seq
+    stamp_ns: StampNs
+    tick: Annotated[int, Field(ge=0)]
+
+
+Message = RobotState | FormationCommand | ScenarioMessage | StartMessage | TickMessage
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    "state": RobotState,
+    "command": FormationCommand,
+    "scenario": ScenarioMessage,
+    "start": StartMessage,
+    "tick": TickMessage,
+}
+"""Message model by key kind (see ``bus.keys.parse_key``)."""
+
+
+def schema_name(model: type[BaseModel]) -> str:
+    """The schema name a message type is logged under, e.g. ``formation.RobotState``."""
+    return SCHEMA_PREFIX + model.__name__
+
+
+def decode(model: type[M], data: bytes | bytearray | memoryview | str) -> M:
+    """Decode JSON ``data`` as ``model``; raises ``MessageError`` naming the first problem."""
+    try:
+        return model.model_validate_json(bytes(data) if not isinstance(data, str) else data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err.get("loc", ())) or "message"
+        raise MessageError(f"{model.__name__}: {where}: {err.get('msg', 'invalid')}") from None

@@ -1,0 +1,1 @@
+"""What runs on a robot: plant, controller, formation reference, leader plans."""

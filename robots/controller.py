@@ -1,0 +1,159 @@
+"""Leader-follower formation law by input-output linearisation (../shared/MATH.md).
+
+All functions are element-wise over a leading batch of robots: a pose is ``(..., 3)``
+= ``[x_m, y_m, theta_rad]`` (axle centre, world frame), scalars are ``(...)``. The
+follower's controlled point is its look-ahead point ``p + d h(theta)``; errors are in
+the leader's body frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from robots.angles import wrap_angle
+from robots.plant import DriveGeometry, saturate_wheels, twist_to_wheels, wheels_to_twist
+from robots.reference import ReferenceSample
+
+__all__ = [
+    "FollowerCommand",
+    "FormationError",
+    "follower_command",
+    "formation_error",
+    "formation_twist",
+    "place_follower",
+    "relative_position",
+]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FormationError:
+    """Errors e^x, e^y (leader body frame, m) and e^theta = theta_j - theta_i (rad)."""
+
+    ex_m: Array
+    ey_m: Array
+    etheta_rad: Array
+
+
+@dataclass(frozen=True)
+class FollowerCommand:
+    """A follower's command after the wheel limit, and the error it was computed from.
+
+    ``v_mps``/``omega_rad_s`` are the twist actually applied, i.e. recomputed from the
+    saturated wheel speeds.
+    """
+
+    v_mps: Array
+    omega_rad_s: Array
+    left_rad_s: Array
+    right_rad_s: Array
+    saturated: NDArray[np.bool_]
+    error: FormationError
+
+
+def relative_position(follower_pose: Array, leader_pose: Array, lookahead_m: ArrayLike) -> Array:
+    """l = R(theta_i)^T (p_j + d h(theta_j) - p_i): ``(..., 2)`` = ``[l^x, l^y]``."""
+    d = np.asarray(lookahead_m, dtype=np.float64)
+    dx = follower_pose[..., 0] + d * np.cos(follower_pose[..., 2]) - leader_pose[..., 0]
+    dy = follower_pose[..., 1] + d * np.sin(follower_pose[..., 2]) - leader_pose[..., 1]
+    c, s = np.cos(leader_pose[..., 2]), np.sin(leader_pose[..., 2])
+    return np.stack((dx * c + dy * s, -dx * s + dy * c), axis=-1)
+
+
+def formation_error(
+    follower_pose: Array, leader_pose: Array, reference: ReferenceSample, lookahead_m: ArrayLike
+) -> FormationError:
+    """e = l* - l in the leader frame, and the heading error wrapped into (-pi, pi]."""
+    rel = relative_position(follower_pose, leader_pose, lookahead_m)
+    lsx = reference.l_m * np.cos(reference.phi_rad)
+    lsy = reference.l_m * np.sin(reference.phi_rad)
+    return FormationError(
+        ex_m=lsx - rel[..., 0],
+        ey_m=lsy - rel[..., 1],
+        etheta_rad=wrap_angle(follower_pose[..., 2] - leader_pose[..., 2]),
+    )
+
+
+def formation_twist(
+    follower_pose: Array,
+    leader_pose: Array,
+    leader_v_mps: ArrayLike,
+    leader_omega_rad_s: ArrayLike,
+    reference: ReferenceSample,
+    gains_per_s: tuple[ArrayLike, ArrayLike],
+    lookahead_m: ArrayLike,
+) -> tuple[Array, Array, FormationError]:
+    """The linearising law: the (v_j, w_j) that make de^x/dt = -k1 e^x, de^y/dt = -k2 e^y.
+
+    P = k1 e^x + w_i e^y + f1, Q = k2 e^y - w_i e^x + f2 with
+    f1 = dl*^x/dt + v_i - w_i l*^y, f2 = dl*^y/dt + w_i l*^x; then
+    v_j = P cos e^theta + Q sin e^theta, w_j = (-P sin e^theta + Q cos e^theta)/d.
+    """
+    k1 = np.asarray(gains_per_s[0], dtype=np.float64)
+    k2 = np.asarray(gains_per_s[1], dtype=np.float64)
+    d = np.asarray(lookahead_m, dtype=np.float64)
+    vi = np.asarray(leader_v_mps, dtype=np.float64)
+    wi = np.asarray(leader_omega_rad_s, dtype=np.float64)
+    err = formation_error(follower_pose, leader_pose, reference, d)
+    cphi, sphi = np.cos(reference.phi_rad), np.sin(reference.phi_rad)
+    lsx, lsy = reference.l_m * cphi, reference.l_m * sphi
+    dlsx = reference.dl_mps * cphi - reference.l_m * reference.dphi_rad_s * sphi
+    dlsy = reference.dl_mps * sphi + reference.l_m * reference.dphi_rad_s * cphi
+    f1 = dlsx + vi - wi * lsy
+    f2 = dlsy + wi * lsx
+    p = k1 * err.ex_m + wi * err.ey_m + f1
+    q = k2 * err.ey_m - wi * err.ex_m + f2
+    ce, se = np.cos(err.etheta_rad), np.sin(err.etheta_rad)
+    return p * ce + q * se, (-p * se + q * ce) / d, err
+
+
+def follower_command(
+    follower_pose: Array,
+    leader_pose: Array,
+    leader_v_mps: ArrayLike,
+    leader_omega_rad_s: ArrayLike,
+    reference: ReferenceSample,
+    gains_per_s: tuple[ArrayLike, ArrayLike],
+    lookahead_m: ArrayLike,
+    geometry: DriveGeometry,
+) -> FollowerCommand:
+    """The law followed by the wheel mapping and the wheel limit (common scale factor)."""
+    v, w, err = formation_twist(
+        follower_pose, leader_pose, leader_v_mps, leader_omega_rad_s, reference, gains_per_s,
+        lookahead_m,
+    )
+    left, right = twist_to_wheels(v, w, geometry.wheel_radius_m, geometry.half_axle_m)
+    wheels = saturate_wheels(left, right, geometry.max_wheel_speed_rad_s)
+    v_out, w_out = wheels_to_twist(
+        wheels.left_rad_s, wheels.right_rad_s, geometry.wheel_radius_m, geometry.half_axle_m
+    )
+    return FollowerCommand(v_out, w_out, wheels.left_rad_s, wheels.right_rad_s, wheels.saturated,
+                           err)
+
+
+def place_follower(
+    leader_pose: Array,
+    reference: ReferenceSample,
+    lookahead_m: ArrayLike,
+    ex_m: ArrayLike = 0.0,
+    ey_m: ArrayLike = 0.0,
+    etheta_rad: ArrayLike = 0.0,
+) -> Array:
+    """The follower pose whose errors against ``leader_pose`` are exactly (ex, ey, etheta).
+
+    Inverts ``formation_error``: theta_j = theta_i + e^theta, l = l* - e, and
+    p_j = p_i + R(theta_i) l - d h(theta_j). Returns ``(..., 3)``.
+    """
+    d = np.asarray(lookahead_m, dtype=np.float64)
+    lx = reference.l_m * np.cos(reference.phi_rad) - np.asarray(ex_m, dtype=np.float64)
+    ly = reference.l_m * np.sin(reference.phi_rad) - np.asarray(ey_m, dtype=np.float64)
+    thi = leader_pose[..., 2]
+    thj = thi + np.asarray(etheta_rad, dtype=np.float64)
+    c, s = np.cos(thi), np.sin(thi)
+    x = leader_pose[..., 0] + c * lx - s * ly - d * np.cos(thj)
+    y = leader_pose[..., 1] + s * lx + c * ly - d * np.sin(thj)
+    return np.stack((x, y, wrap_angle(thj)), axis=-1)

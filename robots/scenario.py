@@ -1,0 +1,289 @@
+"""Scenario files: the TOML description of a fleet, validated with pydantic.
+
+Every key except a robot's ``id`` has a default, and the defaults are the seed paper's
+Section 4 setup, so ``Scenario()`` is the built-in paper scenario.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from robots.errors import ScenarioError
+
+__all__ = [
+    "CircleTrajectory",
+    "CommandConfig",
+    "FigureEightTrajectory",
+    "InitialErrorConfig",
+    "LineTrajectory",
+    "PoseConfig",
+    "RobotConfig",
+    "RobotDefaults",
+    "Scenario",
+    "WaypointsTrajectory",
+    "load_scenario",
+    "parse_scenario",
+]
+
+_ID_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$"
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+RobotId = Annotated[str, Field(pattern=_ID_PATTERN)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class PoseConfig(_Strict):
+    """A world-frame pose of the axle centre."""
+
+    x_m: Finite = 0.0
+    y_m: Finite = 0.0
+    theta_deg: Finite = 0.0
+
+
+class InitialErrorConfig(_Strict):
+    """Formation errors at t = 0, against the leader's initial pose and the reference."""
+
+    ex_m: Finite = 0.0
+    ey_m: Finite = 0.0
+    etheta_deg: Annotated[float, Field(gt=-180.0, le=180.0, allow_inf_nan=False)] = 0.0
+
+
+class LineTrajectory(_Strict):
+    kind: Literal["line"]
+    speed_mps: Finite = 0.05
+
+
+class CircleTrajectory(_Strict):
+    kind: Literal["circle"]
+    speed_mps: Finite = 0.05
+    radius_m: Finite = 0.5
+
+    @model_validator(mode="after")
+    def _radius_nonzero(self) -> CircleTrajectory:
+        if self.radius_m == 0.0:
+            raise ValueError("radius_m: expected a non-zero radius (positive turns left)")
+        return self
+
+
+class FigureEightTrajectory(_Strict):
+    kind: Literal["figure_eight"]
+    speed_mps: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = 0.05
+    radius_m: Positive = 0.5
+
+
+class WaypointsTrajectory(_Strict):
+    kind: Literal["waypoints"]
+    speed_mps: Positive = 0.05
+    points: Annotated[list[tuple[Finite, Finite]], Field(min_length=1)]
+    turn_rate_rad_s: Positive = 0.5
+    repeat: bool = False
+
+
+Trajectory = Annotated[
+    LineTrajectory | CircleTrajectory | FigureEightTrajectory | WaypointsTrajectory,
+    Field(discriminator="kind"),
+]
+
+
+class RobotDefaults(_Strict):
+    """Physical robot and gains shared by every robot unless a robot overrides them."""
+
+    wheel_radius_m: Positive = 0.01
+    half_axle_m: Positive = 0.03
+    lookahead_m: Positive = 0.04
+    max_wheel_speed_rad_s: Positive = 100.0
+    gains: tuple[Positive, Positive] = (1.0, 1.0)
+
+
+class RobotConfig(_Strict):
+    """One robot. With ``leader`` it is a follower keeping (l_m, phi_deg) to that robot."""
+
+    id: RobotId
+    leader: RobotId | None = None
+    pose: PoseConfig | None = None
+    initial_error: InitialErrorConfig | None = None
+    l_m: Positive = 0.30
+    phi_deg: Finite = 120.0
+    trajectory: Trajectory | None = None
+    wheel_radius_m: Positive | None = None
+    half_axle_m: Positive | None = None
+    lookahead_m: Positive | None = None
+    max_wheel_speed_rad_s: Positive | None = None
+    gains: tuple[Positive, Positive] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RobotConfig:
+        if self.pose is not None and self.initial_error is not None:
+            raise ValueError("pose, initial_error: expected at most one of them")
+        if self.leader is None and self.initial_error is not None:
+            raise ValueError("initial_error: only a robot with a leader has formation errors")
+        if self.leader is not None and self.trajectory is not None:
+            raise ValueError("trajectory: a follower is driven by its leader, not by a plan")
+        if self.leader == self.id:
+            raise ValueError(f"leader: robot {self.id!r} cannot be its own leader")
+        return self
+
+    def physical(self, defaults: RobotDefaults) -> RobotDefaults:
+        """This robot's geometry and gains: its own values over the fleet defaults."""
+        own = {k: getattr(self, k) for k in RobotDefaults.model_fields}
+        return defaults.model_copy(update={k: v for k, v in own.items() if v is not None})
+
+
+class CommandConfig(_Strict):
+    """A scheduled formation change; a value left out is not touched."""
+
+    at_s: NonNegative
+    robot: RobotId
+    l_m: Positive | None = None
+    phi_deg: Finite | None = None
+    duration_s: Annotated[float, Field(ge=0.0, le=3600.0, allow_inf_nan=False)] = 5.0
+
+    @model_validator(mode="after")
+    def _changes_something(self) -> CommandConfig:
+        if self.l_m is None and self.phi_deg is None:
+            raise ValueError("l_m, phi_deg: expected at least one value to change")
+        return self
+
+
+def _paper_robots() -> list[RobotConfig]:
+    return [
+        RobotConfig(id="leader", trajectory=LineTrajectory(kind="line", speed_mps=0.05)),
+        RobotConfig(
+            id="follower",
+            leader="leader",
+            initial_error=InitialErrorConfig(ex_m=0.10, ey_m=0.10, etheta_deg=30.0),
+        ),
+    ]
+
+
+class Scenario(_Strict):
+    """A whole run: the fleet, its timing and its scheduled formation changes."""
+
+    name: Annotated[str, Field(pattern=_ID_PATTERN)] = "paper"
+    duration_s: Annotated[float, Field(gt=0.0, le=86400.0, allow_inf_nan=False)] = 20.0
+    control_rate_hz: Annotated[float, Field(gt=0.0, le=10000.0, allow_inf_nan=False)] = 50.0
+    predict_leader: bool = True
+    robot: RobotDefaults = RobotDefaults()
+    robots: Annotated[list[RobotConfig], Field(min_length=1)] = Field(
+        default_factory=_paper_robots
+    )
+    commands: list[CommandConfig] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _fleet_is_a_forest(self) -> Scenario:
+        index: dict[str, int] = {}
+        for i, r in enumerate(self.robots):
+            if r.id in index:
+                raise ValueError(
+                    f"robots[{i}].id: duplicate id {r.id!r} (also robots[{index[r.id]}])"
+                )
+            index[r.id] = i
+        for i, r in enumerate(self.robots):
+            if r.leader is not None and r.leader not in index:
+                raise ValueError(
+                    f"robots[{i}].leader: {r.leader!r} is not a robot; "
+                    f"expected one of {', '.join(sorted(index))}"
+                )
+        for i, r in enumerate(self.robots):
+            seen = {r.id}
+            lead = r.leader
+            while lead is not None:
+                if lead in seen:
+                    raise ValueError(f"robots[{i}].leader: cycle of leaders through {r.id!r}")
+                seen.add(lead)
+                lead = self.robots[index[lead]].leader
+        for i, c in enumerate(self.commands):
+            if c.robot not in index:
+                raise ValueError(f"commands[{i}].robot: {c.robot!r} is not a robot")
+            if self.robots[index[c.robot]].leader is None:
+                raise ValueError(
+                    f"commands[{i}].robot: {c.robot!r} has no leader; expected a follower"
+                )
+        return self
+
+    def robot_by_id(self, robot_id: str) -> RobotConfig:
+        for r in self.robots:
+            if r.id == robot_id:
+                return r
+        raise KeyError(robot_id)
+
+    def tick_s(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+    def tick_count(self) -> int:
+        """Number of control periods in the run (the last state is at tick_count)."""
+        return max(1, math.floor(self.duration_s * self.control_rate_hz + 1e-9))
+
+
+def _field_path(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in {"line", "circle", "figure_eight", "waypoints"} and out.endswith("trajectory"):
+            continue  # pydantic names the union branch; users know the field only
+        else:
+            out += f".{part}" if out else str(part)
+    return out
+
+
+def _describe(error: Mapping[str, Any]) -> tuple[str, str]:
+    loc = _field_path(tuple(error.get("loc", ())))
+    msg = str(error.get("msg", "invalid value"))
+    kind = error.get("type", "")
+    if msg.startswith("Value error, "):
+        msg = msg.removeprefix("Value error, ")
+        head, sep, rest = msg.partition(": ")
+        if sep and " " not in head.replace(", ", ","):
+            loc = f"{loc}.{head}" if loc else head
+            msg = rest
+        return loc, msg
+    if kind == "extra_forbidden":
+        return loc, "unknown key"
+    if kind == "missing":
+        return loc, "missing value"
+    got = error.get("input")
+    shown = repr(got)
+    if len(shown) > 60:
+        shown = shown[:57] + "..."
+    return loc, f"{msg[0].lower()}{msg[1:]} (got {shown})"
+
+
+def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
+    """Validate a decoded scenario mapping; raises ``ScenarioError`` naming the field."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        field, problem = _describe(exc.errors()[0])
+        more = len(exc.errors()) - 1
+        if more:
+            problem += f" (and {more} more problem{'s' if more > 1 else ''})"
+        raise ScenarioError(source, field, problem) from None
+
+
+def load_scenario(path: str | Path | None) -> Scenario:
+    """Read and validate a TOML scenario file; ``None`` gives the built-in paper scenario."""
+    if path is None:
+        return Scenario()
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(source, "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(source, "", f"cannot read: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, "", f"invalid TOML: {exc}") from None
+    return parse_scenario(data, source)

@@ -1,0 +1,212 @@
+"""One-process simulation of a whole fleet: the ideal system every distributed run is
+judged against.
+
+Two modes:
+
+* continuous: the controllers are evaluated inside every RK4 stage, so the closed loop
+  is the ideal continuous-time system of the paper's Theorem 1;
+* sampled: at every control tick each robot computes its command from its own state
+  and its leader's state at that tick, and holds it for one period (integrated
+  exactly). This is what the distributed lockstep mode reproduces.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robots.angles import wrap_angle
+from robots.controller import follower_command
+from robots.fleet import RobotSpec, build_fleet, depth_levels
+from robots.plant import (
+    DriveGeometry,
+    integrate_pose,
+    pose_rate,
+    saturate_wheels,
+    twist_to_wheels,
+    wheels_to_twist,
+)
+from robots.reference import stack_samples
+from robots.scenario import Scenario
+
+__all__ = ["FleetCommand", "Trace", "simulate"]
+
+Array = NDArray[np.float64]
+ProgressCallback = Callable[[float, float], None]
+"""``progress(sim_time_s, duration_s)``, called about once per simulated second."""
+
+
+@dataclass(frozen=True)
+class FleetCommand:
+    """Commands of every robot at one instant; each field ``(n,)`` in fleet order
+    (``reference`` and ``error`` are ``(n, 4)`` and ``(n, 3)``, NaN for leaders)."""
+
+    v_mps: Array
+    omega_rad_s: Array
+    left_rad_s: Array
+    right_rad_s: Array
+    saturated: NDArray[np.bool_]
+    reference: Array
+    error: Array
+
+
+@dataclass(frozen=True)
+class Trace:
+    """A simulated run sampled at every control tick k = 0..K.
+
+    ``pose[k, i]`` = ``[x_m, y_m, theta_rad]`` of robot ``robot_ids[i]`` at
+    ``time_s[k]``; ``twist[k, i]`` = ``[v_mps, omega_rad_s]`` and ``wheels[k, i]`` =
+    ``[left_rad_s, right_rad_s]`` are the command applied from that instant (in
+    continuous mode, the controller's output at that state); ``reference[k, i]`` =
+    ``[l_m, phi_rad, dl_mps, dphi_rad_s]`` and ``error[k, i]`` =
+    ``[ex_m, ey_m, etheta_rad]`` are NaN for robots without a leader.
+    """
+
+    robot_ids: tuple[str, ...]
+    leader_ids: tuple[str | None, ...]
+    time_s: Array
+    pose: Array
+    twist: Array
+    wheels: Array
+    saturated: NDArray[np.bool_]
+    reference: Array
+    error: Array
+
+
+class _Fleet:
+    """Batched view of the specs: per depth level, index arrays and stacked parameters."""
+
+    def __init__(self, specs: dict[str, RobotSpec]) -> None:
+        self.specs = list(specs.values())
+        self.ids = [s.robot_id for s in self.specs]
+        pos = {rid: i for i, rid in enumerate(self.ids)}
+        self.levels = []
+        for level in depth_levels(specs):
+            idx = np.array([pos[r] for r in level], dtype=np.intp)
+            members = [specs[r] for r in level]
+            lead = np.array(
+                [pos[m.leader_id] if m.leader_id is not None else -1 for m in members],
+                dtype=np.intp,
+            )
+            geometry = DriveGeometry(
+                np.array([m.geometry.wheel_radius_m for m in members]),  # type: ignore[arg-type]
+                np.array([m.geometry.half_axle_m for m in members]),  # type: ignore[arg-type]
+                np.array([m.geometry.max_wheel_speed_rad_s for m in members]),  # type: ignore[arg-type]
+            )
+            gains = (
+                np.array([m.gains_per_s[0] for m in members]),
+                np.array([m.gains_per_s[1] for m in members]),
+            )
+            lookahead = np.array([m.lookahead_m for m in members])
+            self.levels.append((idx, lead, members, geometry, gains, lookahead))
+
+    def command(self, pose: Array, t_s: float) -> FleetCommand:
+        n = len(self.ids)
+        v = np.zeros(n)
+        w = np.zeros(n)
+        left = np.zeros(n)
+        right = np.zeros(n)
+        sat = np.zeros(n, dtype=bool)
+        ref = np.full((n, 4), np.nan)
+        err = np.full((n, 3), np.nan)
+        for depth, (idx, lead, members, geometry, gains, lookahead) in enumerate(self.levels):
+            if depth == 0:
+                planned = np.array([m.plan.twist_at(t_s) for m in members]).reshape(-1, 2)
+                lw, rw = twist_to_wheels(
+                    planned[:, 0], planned[:, 1], geometry.wheel_radius_m, geometry.half_axle_m
+                )
+                wheels = saturate_wheels(lw, rw, geometry.max_wheel_speed_rad_s)
+                vl, wl = wheels_to_twist(
+                    wheels.left_rad_s, wheels.right_rad_s, geometry.wheel_radius_m,
+                    geometry.half_axle_m,
+                )
+                v[idx], w[idx] = vl, wl
+                left[idx], right[idx], sat[idx] = (
+                    wheels.left_rad_s, wheels.right_rad_s, wheels.saturated,
+                )
+                continue
+            sample = stack_samples([m.reference.sample(t_s) for m in members])  # type: ignore[union-attr]
+            cmd = follower_command(
+                pose[idx], pose[lead], v[lead], w[lead], sample, gains, lookahead, geometry
+            )
+            v[idx], w[idx] = cmd.v_mps, cmd.omega_rad_s
+            left[idx], right[idx], sat[idx] = cmd.left_rad_s, cmd.right_rad_s, cmd.saturated
+            ref[idx] = np.stack(
+                [sample.l_m, sample.phi_rad, sample.dl_mps, sample.dphi_rad_s], axis=-1
+            )
+            err[idx] = np.stack(
+                [cmd.error.ex_m, cmd.error.ey_m, cmd.error.etheta_rad], axis=-1
+            )
+        return FleetCommand(v, w, left, right, sat, ref, err)
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    sampled: bool = False,
+    duration_s: float | None = None,
+    progress: ProgressCallback | None = None,
+) -> Trace:
+    """Simulate ``scenario`` for ``duration_s`` (default: the scenario's) in one process."""
+    fleet = _Fleet(build_fleet(scenario))
+    dt = scenario.tick_s()
+    duration = scenario.duration_s if duration_s is None else duration_s
+    ticks = max(1, int(np.floor(duration / dt + 1e-9)))
+    n = len(fleet.ids)
+    time_s = np.arange(ticks + 1, dtype=np.float64) * dt
+    poses = np.empty((ticks + 1, n, 3))
+    twist = np.empty((ticks + 1, n, 2))
+    wheels = np.empty((ticks + 1, n, 2))
+    saturated = np.empty((ticks + 1, n), dtype=bool)
+    reference = np.empty((ticks + 1, n, 4))
+    error = np.empty((ticks + 1, n, 3))
+    pose = np.stack([s.initial_pose for s in fleet.specs])
+    report_every = max(1, round(1.0 / dt))
+    for k in range(ticks + 1):
+        t = float(time_s[k])
+        cmd = fleet.command(pose, t)
+        poses[k] = pose
+        twist[k, :, 0], twist[k, :, 1] = cmd.v_mps, cmd.omega_rad_s
+        wheels[k, :, 0], wheels[k, :, 1] = cmd.left_rad_s, cmd.right_rad_s
+        saturated[k] = cmd.saturated
+        reference[k] = cmd.reference
+        error[k] = cmd.error
+        if k == ticks:
+            break
+        if sampled:
+            pose = integrate_pose(pose, cmd.v_mps, cmd.omega_rad_s, dt)
+        else:
+            pose = _rk4_step(fleet, pose, t, dt, cmd)
+        if progress is not None and k % report_every == 0:
+            progress(t, duration)
+    if progress is not None:
+        progress(duration, duration)
+    return Trace(
+        robot_ids=tuple(fleet.ids),
+        leader_ids=tuple(s.leader_id for s in fleet.specs),
+        time_s=time_s,
+        pose=poses,
+        twist=twist,
+        wheels=wheels,
+        saturated=saturated,
+        reference=reference,
+        error=error,
+    )
+
+
+def _rk4_step(fleet: _Fleet, pose: Array, t_s: float, dt_s: float, first: FleetCommand) -> Array:
+    def rate(p: Array, t: float, cmd: FleetCommand | None = None) -> Array:
+        c = cmd if cmd is not None else fleet.command(p, t)
+        return pose_rate(p, c.v_mps, c.omega_rad_s)
+
+    k1 = rate(pose, t_s, first)
+    k2 = rate(pose + 0.5 * dt_s * k1, t_s + 0.5 * dt_s)
+    k3 = rate(pose + 0.5 * dt_s * k2, t_s + 0.5 * dt_s)
+    k4 = rate(pose + dt_s * k3, t_s + dt_s)
+    out = pose + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    out[:, 2] = wrap_angle(out[:, 2])
+    return out
+

@@ -1,0 +1,1 @@
+"""What commands and launches the fleet, and the operator's tools around its logs."""

@@ -1,0 +1,43 @@
+"""``formation analyze``: formation error figures (and the paper's plots) of a recording."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from supervisor.analysis import analyze_series, load_series
+from supervisor.progress import Progress
+from supervisor.report import print_follower_table
+
+__all__ = ["run_analyze"]
+
+
+def run_analyze(
+    log_path: Path, *, json_out: Path | None = None, plots_dir: Path | None = None
+) -> int:
+    bar = Progress(f"reading {log_path}", unit=" msgs")
+    log = load_series(log_path, progress=lambda n: bar.update(n, n))
+    bar.close()
+    report = analyze_series(log_path, log)
+    if log.truncated:
+        print(f"warning: {log_path} was cut short ({log.problem}); "
+              f"analysing the {log.message_count} complete messages", file=sys.stderr)
+    if log.invalid_messages:
+        print(f"warning: {log.invalid_messages} messages did not decode and were skipped",
+              file=sys.stderr)
+    name = report.scenario_name or "unknown scenario"
+    print(f"{log_path}: {name}, {report.messages} messages, {len(log.robots)} robots")
+    print_follower_table(report.followers, sys.stdout)
+    if json_out is not None:
+        text = report.model_dump_json(indent=2)
+        if str(json_out) == "-":
+            print(text)
+        else:
+            json_out.parent.mkdir(parents=True, exist_ok=True)
+            json_out.write_text(text + "\n", encoding="utf-8")
+    if plots_dir is not None:
+        from supervisor.plots import write_paper_figures
+
+        for p in write_paper_figures(log, plots_dir):
+            print(f"wrote {p}")
+    return 0

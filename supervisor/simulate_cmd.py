@@ -1,0 +1,50 @@
+"""``formation simulate``: one process, no network, the ideal run written to MCAP."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from robots.scenario import load_scenario
+from robots.simulation import simulate
+from supervisor.analysis import analyze_series, load_series
+from supervisor.progress import Progress
+from supervisor.report import print_follower_table
+from supervisor.simulation_log import write_trace
+
+__all__ = ["run_simulate"]
+
+
+def run_simulate(
+    scenario_path: Path | None,
+    out: Path | None,
+    *,
+    sampled: bool = False,
+    duration_s: float | None = None,
+) -> int:
+    from supervisor.cli import default_log_path
+
+    scenario = load_scenario(scenario_path)
+    fleet = scenario.name
+    path = out if out is not None else default_log_path(fleet, "sim")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mode = "sampled" if sampled else "continuous"
+    t0 = time.monotonic()
+    bar = Progress(f"simulate {scenario.name} ({mode})", unit=" s")
+    trace = simulate(
+        scenario, sampled=sampled, duration_s=duration_s,
+        progress=lambda t, total: bar.update(t, total),
+    )
+    bar.close()
+    writing = Progress(f"writing {path}", unit=" ticks")
+    count = write_trace(path, trace, scenario, fleet,
+                        progress=lambda k, n: writing.update(k, n))
+    writing.close()
+    elapsed = time.monotonic() - t0
+    report = analyze_series(path, load_series(path))
+    print(f"simulated {scenario.name!r} ({mode}, {len(trace.robot_ids)} robots, "
+          f"{trace.time_s[-1]:.2f} s of sim time) in {elapsed:.2f} s")
+    print_follower_table(report.followers, sys.stdout)
+    print(f"{count} messages written to {path}")
+    return 0

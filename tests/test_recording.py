@@ -1,0 +1,111 @@
+"""MCAP recordings: written by the contract, read back with the official reader."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+from bus.keys import scenario_key, state_key
+from bus.messages import Pose2D, RobotState, Twist2D, WheelSpeeds
+from bus.recording import LogReader, LogWriter
+from robots.errors import LogError
+from robots.scenario import Scenario
+from robots.simulation import simulate
+from supervisor.simulation_log import write_trace
+
+
+def _state(seq: int, robot_id: str = "leader") -> RobotState:
+    return RobotState(
+        robot_id=robot_id, seq=seq, stamp_ns=1000 * seq, sim_time_s=seq * 0.02,
+        mode="leading", pose=Pose2D(x_m=0.01 * seq, y_m=0.0, theta_rad=0.0),
+        twist=Twist2D(v_mps=0.05, omega_rad_s=0.0),
+        wheels=WheelSpeeds(left_rad_s=5.0, right_rad_s=5.0),
+    )
+
+
+def _validate_all(path: Path) -> tuple[int, set[str]]:
+    """Read ``path`` with the official reader; validate every message against its schema."""
+    validators: dict[int, jsonschema.protocols.Validator] = {}
+    topics: set[str] = set()
+    count = 0
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        for schema, channel, message in reader.iter_messages():
+            assert schema is not None
+            assert schema.encoding == "jsonschema"
+            assert channel.message_encoding == "json"
+            if schema.id not in validators:
+                cls = jsonschema.validators.validator_for(json.loads(schema.data))
+                validators[schema.id] = cls(json.loads(schema.data))
+            data = json.loads(message.data)
+            validators[schema.id].validate(data)
+            assert message.sequence == data["seq"]
+            assert message.publish_time == data["stamp_ns"]
+            topics.add(channel.topic)
+            count += 1
+        assert count == summary.statistics.message_count
+    return count, topics
+
+
+def test_a_written_log_reads_back_with_the_official_reader(tmp_path: Path) -> None:
+    path = tmp_path / "log.mcap"
+    with LogWriter(path) as log:
+        for seq in range(5):
+            log.write(state_key("f", "leader"), _state(seq), log_time_ns=2000 * seq)
+    count, topics = _validate_all(path)
+    assert count == 5
+    assert topics == {"formation/f/robot/leader/state"}
+
+
+def test_a_simulated_log_holds_every_state_and_the_scenario(tmp_path: Path) -> None:
+    scenario = Scenario(duration_s=1.0)
+    trace = simulate(scenario, sampled=True)
+    path = tmp_path / "sim.mcap"
+    written = write_trace(path, trace, scenario, "paper")
+    count, topics = _validate_all(path)
+    assert count == written == 2 * 51 + 1
+    assert topics == {state_key("paper", "leader"), state_key("paper", "follower"),
+                      scenario_key("paper")}
+    reader = LogReader(path)
+    messages = list(reader.messages())
+    stored = reader.scenario()
+    assert stored is not None and stored == ("paper", scenario)
+    assert not reader.truncated
+    states = [m for m in messages if m.topic.endswith("/follower/state")]
+    assert [m.sequence for m in states] == list(range(51))
+    assert [m.log_time_ns for m in states] == [round(k * 0.02e9) for k in range(51)]
+
+
+def test_a_log_cut_short_yields_its_complete_chunks_and_says_so(tmp_path: Path) -> None:
+    buffer = io.BytesIO()
+    log = LogWriter(buffer, chunk_size=10**9)
+    for seq in range(10):
+        log.write(state_key("f", "leader"), _state(seq), log_time_ns=seq)
+    log.flush()  # the first ten are now in a closed chunk
+    for seq in range(10, 20):
+        log.write(state_key("f", "leader"), _state(seq), log_time_ns=seq)
+    log.flush()
+    full = buffer.getvalue()
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(full[: len(full) - 40])  # cut into the second chunk's end
+    reader = LogReader(path)
+    got = [m.sequence for m in reader.messages()]
+    assert got == list(range(10)) or got == list(range(20))
+    assert reader.truncated
+    assert reader.problem
+
+
+def test_a_file_that_is_not_mcap_is_rejected_with_its_name(tmp_path: Path) -> None:
+    path = tmp_path / "notes.mcap"
+    path.write_text("hello")
+    with pytest.raises(LogError, match="not an MCAP file"):
+        LogReader(path)
+    with pytest.raises(LogError, match="no such file"):
+        LogReader(tmp_path / "missing.mcap")
