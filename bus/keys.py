@@ -26,6 +26,7 @@ __all__ = [
     "scenario_key",
     "start_key",
     "state_key",
+    "state_pattern",
     "tick_key",
 ]
 
@@ -48,6 +49,11 @@ def fleet_pattern(fleet: str) -> str:
 
 def state_key(fleet: str, robot_id: str) -> str:
     return f"{ROOT}/{_checked(fleet, 'fleet')}/robot/{_checked(robot_id, 'robot id')}/state"
+
+
+def state_pattern(fleet: str) -> str:
+    """Every robot's state key of ``fleet``."""
+    return f"{ROOT}/{_checked(fleet, 'fleet')}/robot/*/state"
 
 
 def command_key(fleet: str, robot_id: str) -> str:

@@ -146,6 +146,7 @@ class StartMessage(_Wire):
     stamp_ns: StampNs
     start_ns: StampNs
     lockstep: bool
+    duration_s: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 
 
 class TickMessage(_Wire):

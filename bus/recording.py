@@ -22,7 +22,7 @@ from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
 from bus.keys import parse_key
-from bus.messages import MESSAGE_TYPES, decode, schema_name
+from bus.messages import MESSAGE_TYPES, Message, decode, schema_name
 from robots.errors import LogError
 from robots.scenario import Scenario
 
@@ -32,7 +32,7 @@ PROFILE = "formation"
 SCENARIO_METADATA = "formation.scenario"
 
 
-def message_type_for_topic(topic: str) -> type[BaseModel] | None:
+def message_type_for_topic(topic: str) -> type[Message] | None:
     """The message model that belongs on ``topic``, or None for a key of no known kind."""
     info = parse_key(topic)
     return None if info is None else MESSAGE_TYPES.get(info.kind)
@@ -54,8 +54,10 @@ class LogWriter:
         self._writer.start(profile=PROFILE, library="formation")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._raw_channels: dict[str, int] = {}
         self._closed = False
         self.message_count = 0
+        self.invalid_count = 0
 
     def _schema_id(self, model: type[BaseModel]) -> int:
         name = schema_name(model)
@@ -89,6 +91,21 @@ class LogWriter:
         )
         self.message_count += 1
 
+    def write_unparsed(self, topic: str, data: bytes, *, log_time_ns: int) -> None:
+        """Keep bytes that arrived on ``topic`` but are not a valid message, on a channel of
+        their own without a schema, so that nothing received is lost and every schema'd
+        channel still validates."""
+        if topic not in self._raw_channels:
+            self._raw_channels[topic] = self._writer.register_channel(
+                topic, "application/octet-stream", 0, {"formation.invalid": "true"}
+            )
+        self._writer.add_message(
+            self._raw_channels[topic], log_time=log_time_ns, data=data,
+            publish_time=log_time_ns, sequence=0,
+        )
+        self.invalid_count += 1
+        self.message_count += 1
+
     def write(self, topic: str, message: BaseModel, *, log_time_ns: int) -> None:
         """Append ``message`` (which must have ``seq`` and ``stamp_ns``)."""
         self.write_raw(
@@ -106,7 +123,7 @@ class LogWriter:
 
     def flush(self) -> None:
         """Close the open chunk and push it to disk: everything so far survives a crash."""
-        self._writer.flush()  # type: ignore[no-untyped-call]
+        self._writer.flush()
         self._stream.flush()
 
     def close(self) -> None:
@@ -114,7 +131,7 @@ class LogWriter:
         if self._closed:
             return
         self._closed = True
-        self._writer.finish()  # type: ignore[no-untyped-call]
+        self._writer.finish()
         if self._own:
             self._stream.close()
 

@@ -16,4 +16,5 @@ def wrap_angle(angle_rad: ArrayLike) -> NDArray[np.float64]:
     """
     a = np.asarray(angle_rad, dtype=np.float64)
     wrapped = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-    return wrapped
+    # np.mod can round a tiny negative remainder up to exactly 2 pi, giving -pi.
+    return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)

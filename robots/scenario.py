@@ -173,6 +173,8 @@ class Scenario(_Strict):
     duration_s: Annotated[float, Field(gt=0.0, le=86400.0, allow_inf_nan=False)] = 20.0
     control_rate_hz: Annotated[float, Field(gt=0.0, le=10000.0, allow_inf_nan=False)] = 50.0
     predict_leader: bool = True
+    leader_timeout_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] | None = None
+    on_failure: Literal["stop", "continue"] = "stop"
     robot: RobotDefaults = RobotDefaults()
     robots: Annotated[list[RobotConfig], Field(min_length=1)] = Field(
         default_factory=_paper_robots
@@ -216,6 +218,12 @@ class Scenario(_Strict):
             if r.id == robot_id:
                 return r
         raise KeyError(robot_id)
+
+    def leader_timeout(self) -> float:
+        """Age after which a leader state is stale: ``leader_timeout_s``, or 5 periods."""
+        if self.leader_timeout_s is not None:
+            return self.leader_timeout_s
+        return 5.0 / self.control_rate_hz
 
     def tick_s(self) -> float:
         return 1.0 / self.control_rate_hz

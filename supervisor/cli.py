@@ -8,12 +8,14 @@ traceback.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
-from robots.errors import FormationError
+from bus.session import DEFAULT_ENDPOINT
+from robots.errors import FormationError, ScenarioError
 
 __all__ = ["main"]
 
@@ -38,6 +40,57 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from supervisor.analyze_cmd import run_analyze
 
     return run_analyze(args.log, json_out=args.json, plots_dir=args.plots)
+
+
+def _fleet_of(args: argparse.Namespace, scenario_name: str) -> str:
+    fleet: str = args.fleet or scenario_name
+    return fleet
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from bus.router import run_router
+
+    return run_router(args.listen, zenoh_config=args.zenoh_config)
+
+
+def _cmd_robot(args: argparse.Namespace) -> int:
+    from robots.node import run_robot
+    from robots.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.id not in {r.id for r in scenario.robots}:
+        raise ScenarioError(str(args.scenario), "robots", f"no robot with id {args.id!r}")
+    return run_robot(scenario, args.id, connect=args.connect,
+                     fleet=_fleet_of(args, scenario.name), zenoh_config=args.zenoh_config)
+
+
+def _cmd_supervisor(args: argparse.Namespace) -> int:
+    from robots.scenario import load_scenario
+    from supervisor.coordinator import run_supervisor
+
+    scenario = load_scenario(args.scenario)
+    return run_supervisor(
+        scenario, connect=args.connect, fleet=_fleet_of(args, scenario.name),
+        lockstep=args.lockstep, duration_s=args.duration_s,
+        wait_for_recorder=args.wait_for_recorder, zenoh_config=args.zenoh_config,
+    )
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from bus.recorder import run_recorder
+
+    return run_recorder(args.out, fleet=args.fleet or "paper", connect=args.connect,
+                        zenoh_config=args.zenoh_config)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from supervisor.launcher import LaunchOptions, run_fleet
+
+    return run_fleet(LaunchOptions(
+        scenario_path=args.scenario, duration_s=args.duration_s, record=args.record,
+        lockstep=args.lockstep, listen=args.listen, zenoh_config=args.zenoh_config,
+        quiet=args.quiet,
+    ))
 
 
 def _positive_float(text: str) -> float:
@@ -71,12 +124,71 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, help="also write the report as JSON here ('-' = stdout)")
     p.add_argument("--plots", type=Path, help="write the paper's figures as PNGs into this folder")
     p.set_defaults(func=_cmd_analyze)
+
+    def network(p: argparse.ArgumentParser, connect: bool = True) -> None:
+        if connect:
+            p.add_argument("--connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                           help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+        p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                       help="zenoh JSON5 config to start from (TLS, access control, ...)")
+
+    p = sub.add_parser("run", help="launch a whole fleet: router, recorder, supervisor, robots")
+    p.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (default: the paper)")
+    p.add_argument("--duration-s", type=_positive_float, help="override the scenario's duration")
+    p.add_argument("--record", type=Path, metavar="PATH",
+                   help="recording to write (default: logs/<fleet>-<UTC>.mcap)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the supervisor advances ticks; equals simulate --sampled")
+    p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                   help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--quiet", action="store_true", help="no live progress line")
+    network(p, connect=False)
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("router", help="a zenoh router for the fleet")
+    p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                   help=f"endpoint to listen on (default {DEFAULT_ENDPOINT})")
+    network(p, connect=False)
+    p.set_defaults(func=_cmd_router)
+
+    p = sub.add_parser("robot", help="one robot: its plant and controller")
+    p.add_argument("scenario", type=Path, nargs="?", help="scenario TOML (default: the paper)")
+    p.add_argument("--id", required=True, help="which robot of the scenario")
+    p.add_argument("--fleet", help="fleet name (default: the scenario's name)")
+    network(p)
+    p.set_defaults(func=_cmd_robot)
+
+    p = sub.add_parser("supervisor", help="start the fleet and send its formation changes")
+    p.add_argument("scenario", type=Path, nargs="?", help="scenario TOML (default: the paper)")
+    p.add_argument("--fleet", help="fleet name (default: the scenario's name)")
+    p.add_argument("--lockstep", action="store_true", help="be the fleet's clock")
+    p.add_argument("--duration-s", type=_positive_float, help="override the scenario's duration")
+    p.add_argument("--wait-for-recorder", action="store_true",
+                   help="start only once a recorder of the fleet is alive")
+    network(p)
+    p.set_defaults(func=_cmd_supervisor)
+
+    p = sub.add_parser("record", help="record a fleet's traffic to MCAP")
+    p.add_argument("out", type=Path, metavar="OUT.mcap")
+    p.add_argument("--fleet", help="fleet name (default: paper)")
+    network(p)
+    p.set_defaults(func=_cmd_record)
     return parser
+
+
+def _configure_logging(verb: str) -> None:
+    logging.basicConfig(
+        level=logging.INFO,
+        format=f"%(asctime)s {verb} %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.verb in {"router", "robot", "supervisor", "record"}:
+        _configure_logging(args.verb)
     try:
         code: int = args.func(args)
     except FormationError as exc:

@@ -1,0 +1,126 @@
+"""The recorder process: every message of a fleet into an MCAP file, nothing lost.
+
+Zenoh callbacks only stamp the receipt time and queue the bytes; one writer thread
+validates, writes and flushes at least every ``flush_interval_s``, so a crash loses at
+most that much. On shutdown the queue is drained and the file finished with its
+summary and index.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from bus.keys import alive_key, fleet_pattern
+from bus.messages import MessageError, ScenarioMessage, decode
+from bus.recording import LogWriter, message_type_for_topic
+from bus.session import ShutdownFlag, client_config, open_session
+
+__all__ = ["Recorder", "RecorderStats", "run_recorder"]
+
+log = logging.getLogger("formation.record")
+
+
+@dataclass
+class RecorderStats:
+    """Counts so far: messages written, and those kept raw because they did not validate."""
+
+    written: int = 0
+    invalid: int = 0
+    per_topic: dict[str, int] = field(default_factory=dict)
+
+
+class Recorder:
+    """Records ``formation/<fleet>/**`` from ``session`` into ``path`` until ``stop()``."""
+
+    def __init__(
+        self, path: Path, fleet: str, session: zenoh.Session, *, flush_interval_s: float = 0.5,
+        name: str = "recorder",
+    ) -> None:
+        self.path = path
+        self.fleet = fleet
+        self.stats = RecorderStats()
+        self._flush_interval_s = flush_interval_s
+        self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
+        self._writer = LogWriter(path)
+        self._scenario_stored = False
+        self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+        self._thread.start()
+        self._subscriber = session.declare_subscriber(fleet_pattern(fleet), self._on_sample)
+        self._token = session.liveliness().declare_token(alive_key(fleet, "recorder", name))
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self._queue.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    def _write(self, topic: str, data: bytes, received_ns: int) -> None:
+        model = message_type_for_topic(topic)
+        try:
+            if model is None:
+                raise MessageError(f"no message type for key {topic!r}")
+            message = decode(model, data)
+        except MessageError as exc:
+            self._writer.write_unparsed(topic, data, log_time_ns=received_ns)
+            self.stats.invalid += 1
+            if self.stats.invalid <= 10:
+                log.warning("kept an invalid message raw: %s", exc)
+            return
+        if isinstance(message, ScenarioMessage) and not self._scenario_stored:
+            self._writer.add_scenario(message.fleet, message.scenario)
+            self._scenario_stored = True
+        self._writer.write_raw(
+            topic, model, data, log_time_ns=received_ns,
+            publish_time_ns=message.stamp_ns, sequence=message.seq,
+        )
+        self.stats.written += 1
+        self.stats.per_topic[topic] = self.stats.per_topic.get(topic, 0) + 1
+
+    def _drain(self) -> None:
+        last_flush = time.monotonic()
+        while True:
+            try:
+                item = self._queue.get(timeout=self._flush_interval_s / 2)
+            except queue.Empty:
+                item = ()  # type: ignore[assignment]
+            if item is None:
+                return
+            if item:
+                self._write(*item)
+            now = time.monotonic()
+            if now - last_flush >= self._flush_interval_s:
+                self._writer.flush()
+                last_flush = now
+
+    def stop(self) -> RecorderStats:
+        """Stop receiving, write what is queued, finish the file."""
+        self._token.undeclare()
+        self._subscriber.undeclare()
+        self._queue.put(None)
+        self._thread.join()
+        self._writer.close()
+        return self.stats
+
+
+def run_recorder(
+    path: Path, *, fleet: str, connect: str, flush_interval_s: float = 0.5,
+    zenoh_config: Path | None = None,
+) -> int:
+    """Record until SIGINT/SIGTERM, then finish the file; returns an exit code."""
+    shutdown = ShutdownFlag()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open_session(client_config(connect, extra_config=zenoh_config)) as session:
+        recorder = Recorder(path, fleet, session, flush_interval_s=flush_interval_s)
+        log.info("recording formation/%s/** to %s", fleet, path)
+        try:
+            while not shutdown.wait(1.0):
+                pass
+        finally:
+            stats = recorder.stop()
+    log.info("finished %s: %d messages (%d kept raw as invalid)", path,
+             stats.written + stats.invalid, stats.invalid)
+    return 0

@@ -1,0 +1,123 @@
+"""Zenoh sessions of the fleet's processes: a router, and clients that go through it.
+
+Every process but the router is a client of the router: clients always talk through it
+(peers behind a router talk directly and bypass it, see PLATFORM-NOTES), which is what
+makes the recorder, timestamps and access control see all traffic. Multicast scouting
+and gossip are off, so fleets on different ports never find each other.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import zenoh
+
+from robots.errors import FormationError
+
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "DEFAULT_LEASE_MS",
+    "ShutdownFlag",
+    "client_config",
+    "open_session",
+    "router_config",
+]
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_LEASE_MS = 3000
+"""Transport lease: a hung process is declared gone after this (zenoh's default is 10 s)."""
+
+
+class SessionError(FormationError, RuntimeError):
+    """A zenoh session that could not be configured or opened."""
+
+
+def _base(mode: str, lease_ms: int, extra_config: Path | None) -> zenoh.Config:
+    if extra_config is not None:
+        try:
+            config = zenoh.Config.from_file(str(extra_config))
+        except Exception as exc:  # zenoh raises its own error type for bad files
+            raise SessionError(f"{extra_config}: not a valid zenoh config: {exc}") from None
+    else:
+        config = zenoh.Config()
+    settings: dict[str, Any] = {
+        "mode": mode,
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+        "transport/link/tx/lease": lease_ms,
+        "transport/link/tx/keep_alive": 4,
+    }
+    for key, value in settings.items():
+        config.insert_json5(key, json.dumps(value))
+    return config
+
+
+def router_config(
+    listen: str = DEFAULT_ENDPOINT, *, lease_ms: int = DEFAULT_LEASE_MS,
+    extra_config: Path | None = None,
+) -> zenoh.Config:
+    """A router listening on ``listen`` (e.g. ``tcp/127.0.0.1:7447``)."""
+    config = _base("router", lease_ms, extra_config)
+    config.insert_json5("listen/endpoints", json.dumps([listen]))
+    config.insert_json5("timestamping/enabled", json.dumps(True))
+    return config
+
+
+def client_config(
+    connect: str = DEFAULT_ENDPOINT, *, lease_ms: int = DEFAULT_LEASE_MS,
+    extra_config: Path | None = None,
+) -> zenoh.Config:
+    """A client of the router at ``connect`` that waits for the router if it is not up yet
+    and reconnects if it goes away."""
+    config = _base("client", lease_ms, extra_config)
+    config.insert_json5("connect/endpoints", json.dumps([connect]))
+    config.insert_json5("connect/timeout_ms", json.dumps(-1))
+    config.insert_json5("connect/exit_on_failure", json.dumps(False))
+    config.insert_json5(
+        "connect/retry",
+        json.dumps({"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}),
+    )
+    return config
+
+
+@contextmanager
+def open_session(config: zenoh.Config) -> Iterator[zenoh.Session]:
+    """Open a session and always close it, so no callback thread outlives the process."""
+    try:
+        session = zenoh.open(config)
+    except Exception as exc:
+        raise SessionError(f"cannot open zenoh session: {exc}") from None
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+class ShutdownFlag:
+    """Turns SIGINT and SIGTERM into a flag (and an event to wait on), so loops end and
+    ``finally`` blocks run instead of the interpreter being killed mid-write."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal_name: str | None = None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum: int, _frame: FrameType | None) -> None:
+        self.signal_name = signal.Signals(signum).name
+        self.event.set()
+
+    @property
+    def requested(self) -> bool:
+        return self.event.is_set()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep up to ``timeout_s``; True if shutdown was requested meanwhile."""
+        return self.event.wait(timeout_s)

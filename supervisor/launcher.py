@@ -1,0 +1,329 @@
+"""``formation run``: the multi-process launcher, the project's main job.
+
+Starts the router, the recorder, one process per robot and the supervisor, each its own
+OS process with its output in a log file beside the recording; shows a live progress
+line; stops them all in an order that loses nothing (robots and supervisor, then the
+recorder finishes its file, then the router); prints a summary.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, TextIO
+
+import zenoh
+
+from bus.keys import alive_pattern, parse_key, state_pattern
+from bus.session import ShutdownFlag, client_config, open_session
+from robots.errors import FormationError
+from robots.scenario import Scenario, load_scenario
+
+__all__ = ["LaunchError", "LaunchOptions", "run_fleet"]
+
+STOP_GRACE_S = 3.0
+"""How long a child may take to exit after SIGTERM/SIGINT before it is killed."""
+
+
+class LaunchError(FormationError, RuntimeError):
+    """The fleet could not be launched (a port in use, a bad endpoint)."""
+
+
+@dataclass(frozen=True)
+class LaunchOptions:
+    scenario_path: Path | None = None
+    duration_s: float | None = None
+    record: Path | None = None
+    lockstep: bool = False
+    listen: str = "tcp/127.0.0.1:7447"
+    zenoh_config: Path | None = None
+    quiet: bool = False
+    out: TextIO = field(default_factory=lambda: sys.stdout)
+
+
+@dataclass
+class _Child:
+    name: str
+    role: str
+    process: subprocess.Popen[bytes]
+    log_path: Path
+    log_file: IO[bytes]
+    reported: bool = False
+
+    def tail(self, lines: int = 12) -> list[str]:
+        self.log_file.flush()
+        try:
+            with self.log_path.open("r", encoding="utf-8", errors="replace") as f:
+                return [line.rstrip("\n") for line in deque(f, maxlen=lines)]
+        except OSError:
+            return []
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: get SIGTERM if the launcher itself dies (Linux)."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _check_listen(endpoint: str) -> None:
+    proto, _, address = endpoint.partition("/")
+    if proto != "tcp" or ":" not in address:
+        return
+    host, _, port_text = address.rpartition(":")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise LaunchError(f"--listen {endpoint!r}: expected tcp/<host>:<port>") from None
+    with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host.strip("[]"), port))
+        except OSError as exc:
+            raise LaunchError(
+                f"--listen {endpoint}: cannot listen there ({exc.strerror}); another fleet may "
+                "be using this port: pick another with --listen tcp/127.0.0.1:<port>"
+            ) from None
+
+
+class _Watch:
+    """The launcher's own view of the fleet, from a zenoh client session."""
+
+    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+        self.alive: set[str] = set()
+        self.sim_time_s = 0.0
+        self.errors_m: dict[str, float] = {}
+        self.lock = threading.Lock()
+        self._handles = [
+            session.liveliness().declare_subscriber(alive_pattern(fleet), self._on_alive,
+                                                    history=True),
+            session.declare_subscriber(state_pattern(fleet), self._on_state),
+        ]
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(key)
+            else:
+                self.alive.discard(key)
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        info = parse_key(str(sample.key_expr))
+        if info is None or info.name is None:
+            return
+        try:
+            state = json.loads(sample.payload.to_bytes())
+            t = float(state["sim_time_s"])
+            err = state.get("error")
+            e = None if err is None else float(
+                (float(err["ex_m"]) ** 2 + float(err["ey_m"]) ** 2) ** 0.5)
+        except (ValueError, KeyError, TypeError):
+            return
+        with self.lock:
+            self.sim_time_s = max(self.sim_time_s, t)
+            if e is not None:
+                self.errors_m[info.name] = e
+
+    def line(self, duration_s: float) -> str:
+        with self.lock:
+            errors = sorted(self.errors_m.items(), key=lambda kv: -kv[1])
+            t = self.sim_time_s
+        shown = "  ".join(f"{rid} {1000 * e:.2f} mm" for rid, e in errors[:4])
+        more = f"  (+{len(errors) - 4} more)" if len(errors) > 4 else ""
+        return f"t = {t:6.2f}/{duration_s:.2f} s  {shown}{more}"
+
+    def close(self) -> None:
+        for h in self._handles:
+            h.undeclare()
+
+
+class _Fleet:
+    """The child processes of one run."""
+
+    def __init__(self, record: Path, opts: LaunchOptions) -> None:
+        self.record = record
+        self.opts = opts
+        self.children: list[_Child] = []
+
+    def spawn(self, name: str, role: str, args: list[str]) -> _Child:
+        log_path = self.record.with_name(f"{self.record.stem}.{name}.log")
+        log_file = log_path.open("wb")
+        cmd = [sys.executable, "-u", "-m", "supervisor.cli", *args]
+        if self.opts.zenoh_config is not None:
+            cmd += ["--zenoh-config", str(self.opts.zenoh_config)]
+        process = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
+            start_new_session=True, preexec_fn=_die_with_parent,
+        )
+        child = _Child(name, role, process, log_path, log_file)
+        self.children.append(child)
+        return child
+
+    def by_role(self, *roles: str) -> list[_Child]:
+        return [c for c in self.children if c.role in roles]
+
+    def stop(self, children: list[_Child], sig: signal.Signals) -> None:
+        for c in children:
+            if c.process.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    c.process.send_signal(sig)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for c in children:
+            remaining = max(0.0, deadline - time.monotonic())
+            try:
+                c.process.wait(remaining)
+            except subprocess.TimeoutExpired:
+                c.process.kill()
+                c.process.wait()
+
+    def stop_all(self) -> None:
+        """Robots and supervisor first, then the recorder (so it has everything), then the
+        router."""
+        self.stop(self.by_role("robot", "supervisor"), signal.SIGTERM)
+        self.stop(self.by_role("recorder"), signal.SIGINT)
+        self.stop(self.by_role("router"), signal.SIGTERM)
+        for c in self.children:
+            c.log_file.close()
+
+
+def _report_death(child: _Child, out: TextIO) -> None:
+    child.reported = True
+    code = child.process.returncode
+    how = f"signal {signal.Signals(-code).name}" if code < 0 else f"status {code}"
+    print(f"\n{child.role} {child.name!r} exited with {how}; last lines of {child.log_path}:",
+          file=out)
+    for line in child.tail():
+        print(f"  | {line}", file=out)
+
+
+def _command_lines(opts: LaunchOptions, scenario: Scenario, record: Path) -> dict[str, list[str]]:
+    scen = [str(opts.scenario_path)] if opts.scenario_path is not None else []
+    connect = ["--connect", opts.listen]
+    sup = ["supervisor", *scen, *connect, "--wait-for-recorder"]
+    if opts.lockstep:
+        sup.append("--lockstep")
+    if opts.duration_s is not None:
+        sup += ["--duration-s", repr(opts.duration_s)]
+    lines = {
+        "router": ["router", "--listen", opts.listen],
+        "recorder": ["record", str(record), "--fleet", scenario.name, *connect],
+        "supervisor": sup,
+    }
+    for r in scenario.robots:
+        lines[f"robot-{r.id}"] = ["robot", *scen, "--id", r.id, *connect]
+    return lines
+
+
+def run_fleet(opts: LaunchOptions) -> int:
+    """Launch, run and stop a whole fleet; returns the exit code of ``formation run``."""
+    from supervisor.cli import default_log_path
+
+    out = opts.out
+    scenario = load_scenario(opts.scenario_path)
+    _check_listen(opts.listen)
+    duration_s = opts.duration_s if opts.duration_s is not None else scenario.duration_s
+    record = opts.record if opts.record is not None else default_log_path(scenario.name)
+    record.parent.mkdir(parents=True, exist_ok=True)
+    shutdown = ShutdownFlag()
+    fleet = _Fleet(record, opts)
+    lines = _command_lines(opts, scenario, record)
+    t0 = time.monotonic()
+    for name, args in lines.items():
+        role = name.split("-", 1)[0]
+        fleet.spawn(name.removeprefix("robot-"), role, args)
+    print(f"fleet {scenario.name!r}: {len(scenario.robots)} robots, "
+          f"{'lockstep' if opts.lockstep else 'real time'}, {duration_s:g} s, router "
+          f"{opts.listen}; logs beside {record}", file=out)
+    status = 0
+    interrupted = False
+    tty = out.isatty() and not opts.quiet
+    try:
+        with open_session(client_config(opts.listen, extra_config=opts.zenoh_config)) as session:
+            watch = _Watch(session, scenario.name)
+            expected = len(scenario.robots) + 2  # robots, recorder, supervisor
+            all_alive_at: float | None = None
+            last_line = 0.0
+            supervisor = fleet.by_role("supervisor")[0]
+            try:
+                while True:
+                    if shutdown.wait(0.05):
+                        interrupted = True
+                        print(f"\n{shutdown.signal_name}: stopping the fleet", file=out)
+                        break
+                    with watch.lock:
+                        alive = len(watch.alive)
+                    if all_alive_at is None and alive >= expected:
+                        all_alive_at = time.monotonic() - t0
+                        print(f"all {len(scenario.robots)} robots alive after "
+                              f"{all_alive_at:.2f} s", file=out)
+                    failed = [c for c in fleet.children if not c.reported
+                              and c.process.poll() is not None
+                              and (c.process.returncode != 0 or c.role in ("router", "recorder"))]
+                    for c in failed:
+                        _report_death(c, out)
+                    fatal = [c for c in failed
+                             if not (c.role == "robot" and scenario.on_failure == "continue")]
+                    if fatal:
+                        status = 1
+                        break
+                    if supervisor.process.poll() is not None:
+                        status = 0 if supervisor.process.returncode == 0 else 1
+                        if status:
+                            _report_death(supervisor, out) if not supervisor.reported else None
+                        break
+                    now = time.monotonic()
+                    if not opts.quiet and now - last_line >= (0.2 if tty else 2.0):
+                        last_line = now
+                        text = watch.line(duration_s)
+                        print(("\r\x1b[2K" + text) if tty else text, end="" if tty else "\n",
+                              file=out, flush=True)
+            finally:
+                watch.close()
+    finally:
+        if tty:
+            print(file=out)
+        fleet.stop_all()
+    for c in fleet.children:
+        if c.role == "recorder" and c.process.returncode not in (0, None) and not c.reported:
+            _report_death(c, out)
+    _print_summary(record, scenario, duration_s, out)
+    if interrupted:
+        return 130
+    return status
+
+
+def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: TextIO) -> None:
+    from supervisor.analysis import analyze_series, load_series
+    from supervisor.report import print_follower_table
+
+    try:
+        log = load_series(record)
+    except FormationError as exc:
+        print(f"no usable recording: {exc}", file=out)
+        return
+    report = analyze_series(record, log)
+    print_follower_table(report.followers, out)
+    expected = max(1, int(duration_s * scenario.control_rate_hz + 1e-9)) + 1
+    gaps = 0
+    short = 0
+    for series in log.robots.values():
+        seqs = sorted(set(series.seq.tolist()))
+        if seqs:
+            gaps += (seqs[-1] - seqs[0] + 1) - len(seqs)
+            short += max(0, expected - len(seqs))
+    cut = " (file cut short: " + str(log.problem) + ")" if log.truncated else ""
+    print(f"{log.message_count} messages recorded, {gaps} lost (gaps in seq), "
+          f"{short} robot states short of the {expected} per robot a full run has{cut}",
+          file=out)
+    print(f"recording: {record}", file=out)

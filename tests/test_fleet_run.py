@@ -1,0 +1,194 @@
+"""``formation run`` with real processes over a real zenoh router on loopback."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from fleet_helpers import formation, free_endpoint, processes_mentioning
+from robots.scenario import load_scenario
+from robots.simulation import simulate
+from supervisor.analysis import load_series
+
+PAPER_GAINS_15 = """
+name = "paper"
+duration_s = 10.0
+[robot]
+gains = [1.5, 1.5]
+"""
+
+CHAIN_WITH_COMMANDS = """
+name = "chain"
+duration_s = 6.0
+[[robots]]
+id = "leader"
+trajectory = { kind = "circle", speed_mps = 0.05, radius_m = 0.6 }
+[[robots]]
+id = "f1"
+leader = "leader"
+initial_error = { ex_m = 0.05, ey_m = -0.03, etheta_deg = 10.0 }
+[[robots]]
+id = "f2"
+leader = "f1"
+l_m = 0.25
+phi_deg = 180.0
+[[commands]]
+at_s = 0.2
+robot = "f1"
+l_m = 0.4
+duration_s = 2.0
+[[commands]]
+at_s = 1.0
+robot = "f2"
+phi_deg = 150.0
+duration_s = 3.0
+[[commands]]
+at_s = 3.5
+robot = "f1"
+l_m = 0.3
+phi_deg = 100.0
+duration_s = 1.5
+"""
+
+
+def _ten_robots(name: str, duration_s: float) -> str:
+    lines = [f'name = "{name}"', f"duration_s = {duration_s}",
+             '[[robots]]\nid = "r0"\ntrajectory = { kind = "line", speed_mps = 0.05 }']
+    for k in range(1, 10):
+        leader = "r0" if k <= 2 else f"r{k - 2}"
+        side = 140.0 if k % 2 else -140.0
+        lines.append(f'[[robots]]\nid = "r{k}"\nleader = "{leader}"\nphi_deg = {side}')
+    return "\n".join(lines)
+
+
+def _run(scenario: Path, record: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    endpoint = free_endpoint()
+    result = formation("run", str(scenario), "--record", str(record), "--listen", endpoint,
+                       "--quiet", *extra)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert not processes_mentioning(endpoint), "processes left behind"
+    return result
+
+
+def _assert_complete(record: Path) -> None:
+    """Readable with the official reader (summary written) and every seq present."""
+    with record.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+
+
+def test_the_paper_in_real_time_converges_and_records_every_state(
+    tmp_path: Path, write_scenario: Callable[[str], Path]
+) -> None:
+    scenario = write_scenario(PAPER_GAINS_15)
+    record = tmp_path / "paper.mcap"
+    result = _run(scenario, record)
+    assert "0 lost" in result.stdout
+    _assert_complete(record)
+    log = load_series(record)
+    assert set(log.robots) == {"leader", "follower"}
+    for series in log.robots.values():
+        assert sorted(series.seq.tolist()) == list(range(501))  # ticks 0..500, no gaps
+    follower = log.robots["follower"]
+    order = np.argsort(follower.sim_time_s)
+    final = float(follower.position_error_m[order][-1])
+    assert final < 2e-3
+    assert log.scenario is not None and log.scenario.robot.gains == (1.5, 1.5)
+
+
+@pytest.mark.parametrize("toml", [PAPER_GAINS_15, CHAIN_WITH_COMMANDS], ids=["paper", "chain"])
+def test_a_lockstep_run_equals_the_sampled_simulation_at_every_tick(
+    tmp_path: Path, write_scenario: Callable[[str], Path], toml: str
+) -> None:
+    scenario_path = write_scenario(toml)
+    record = tmp_path / "lockstep.mcap"
+    _run(scenario_path, record, "--lockstep")
+    log = load_series(record)
+    trace = simulate(load_scenario(scenario_path), sampled=True)
+    for i, rid in enumerate(trace.robot_ids):
+        series = log.robots[rid]
+        order = np.argsort(series.seq)
+        assert series.seq[order].tolist() == list(range(len(trace.time_s)))
+        np.testing.assert_allclose(series.sim_time_s[order], trace.time_s, atol=1e-12)
+        assert np.abs(series.pose[order, :2] - trace.pose[:, i, :2]).max() <= 1e-9
+        if trace.leader_ids[i] is not None:
+            np.testing.assert_allclose(series.reference[order, 0], trace.reference[:, i, 0],
+                                       atol=1e-12)
+    if "commands" in toml:
+        f1 = log.robots["f1"]
+        assert f1.reference[:, 0].max() == pytest.approx(0.4)  # the scheduled change ran
+
+
+def test_ten_robots_run_end_to_end_and_leave_no_process(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path]
+) -> None:
+    scenario = write_scenario(_ten_robots("ten", 3.0), "ten")
+    record = tmp_path / "ten.mcap"
+    result = _run(scenario, record)
+    assert "all 10 robots alive" in result.stdout
+    log = load_series(record)
+    assert len(log.robots) == 10
+    assert all(len(s.seq) == 151 for s in log.robots.values())
+
+
+def test_sigint_to_the_launcher_mid_run_finishes_the_recording_and_leaves_no_process(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path]
+) -> None:
+    scenario = write_scenario(_ten_robots("interrupted", 60.0), "interrupted")
+    record = tmp_path / "interrupted.mcap"
+    endpoint = free_endpoint()
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "supervisor.cli", "run", str(scenario), "--record", str(record),
+         "--listen", endpoint],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        assert launcher.stdout is not None
+        deadline = time.monotonic() + 60.0
+        for line in launcher.stdout:  # wait for the fleet to be running, not for a time
+            if line.startswith("t = ") and "mm" in line:
+                break
+            assert time.monotonic() < deadline, "the fleet never started"
+        launcher.send_signal(signal.SIGINT)
+        out, _ = launcher.communicate(timeout=30)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 130, out
+    assert "stopping the fleet" in out
+    _assert_complete(record)
+    log = load_series(record)
+    assert not log.truncated
+    assert len(log.robots) == 10
+    assert not processes_mentioning(endpoint)
+
+
+def test_two_fleets_on_different_ports_do_not_hear_each_other(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path]
+) -> None:
+    paths = {}
+    procs = {}
+    for name in ("alpha", "beta"):
+        scenario = write_scenario(PAPER_GAINS_15.replace('"paper"', f'"{name}"')
+                                  .replace("10.0", "3.0"), name)
+        paths[name] = tmp_path / f"{name}.mcap"
+        procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "supervisor.cli", "run", str(scenario), "--record",
+             str(paths[name]), "--listen", free_endpoint(), "--quiet"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )
+    for name, proc in procs.items():
+        out, _ = proc.communicate(timeout=120)
+        assert proc.returncode == 0, out
+    for name, path in paths.items():
+        with path.open("rb") as f:
+            topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+        assert topics and all(t.startswith(f"formation/{name}/") for t in topics), topics

@@ -1,0 +1,205 @@
+"""Tests for robots.simulation: the simulated fleet against the closed form of Theorem 1."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from robots.fleet import build_fleet
+from robots.plant import integrate_pose
+from robots.scenario import Scenario
+from robots.simulation import Trace, simulate
+
+CLOSED_FORM_TOL_M = 1e-6
+NO_LIMIT: dict[str, Any] = {"max_wheel_speed_rad_s": 1e4}
+PAPER_E0_M = (0.10, 0.10)
+PAPER_ETHETA0_RAD = math.radians(30.0)
+
+
+def _paper(gains: tuple[float, float]) -> Scenario:
+    return Scenario.model_validate({"robot": {**NO_LIMIT, "gains": list(gains)}})
+
+
+def _circling(commands: list[dict[str, Any]]) -> Scenario:
+    return Scenario.model_validate(
+        {
+            "duration_s": 12.0,
+            "robot": NO_LIMIT,
+            "robots": [
+                {"id": "leader",
+                 "trajectory": {"kind": "circle", "speed_mps": 0.05, "radius_m": 0.5}},
+                {"id": "follower", "leader": "leader", "gains": [2.0, 0.7],
+                 "initial_error": {"ex_m": 0.10, "ey_m": 0.10, "etheta_deg": 30.0}},
+            ],
+            "commands": [
+                {"at_s": 2.0, "robot": "follower", "duration_s": 5.0, **c} for c in commands
+            ],
+        }
+    )
+
+
+def _chain() -> Scenario:
+    return Scenario.model_validate(
+        {
+            "robot": NO_LIMIT,
+            "robots": [
+                {"id": "lead", "trajectory": {"kind": "line", "speed_mps": 0.05}},
+                {"id": "f1", "leader": "lead",
+                 "initial_error": {"ex_m": 0.1, "ey_m": -0.05, "etheta_deg": 20.0}},
+                {"id": "f2", "leader": "f1", "l_m": 0.25, "phi_deg": -120.0,
+                 "initial_error": {"ex_m": -0.05, "ey_m": 0.08, "etheta_deg": -25.0}},
+            ],
+        }
+    )
+
+
+def _closed_form_gap(
+    trace: Trace, robot_id: str, e0_m: tuple[float, float], gains: tuple[float, float]
+) -> np.ndarray:
+    """Largest |e(t) - e(0) exp(-k t)| over the run, for e^x and e^y."""
+    i = trace.robot_ids.index(robot_id)
+    t = trace.time_s
+    expected = np.column_stack([e0_m[0] * np.exp(-gains[0] * t), e0_m[1] * np.exp(-gains[1] * t)])
+    gap: np.ndarray = np.abs(trace.error[:, i, :2] - expected).max(axis=0)
+    return gap
+
+
+@pytest.fixture(scope="module")
+def paper_continuous() -> Trace:
+    return simulate(_paper((1.0, 1.0)))
+
+
+@pytest.fixture(scope="module")
+def paper_sampled() -> Trace:
+    return simulate(_paper((1.0, 1.0)), sampled=True)
+
+
+@pytest.mark.parametrize("gains", [(1.0, 1.0), (2.0, 0.7)], ids=["k=(1,1)", "k=(2,0.7)"])
+def test_continuous_paper_errors_follow_the_closed_form_exponentials(
+    gains: tuple[float, float],
+) -> None:
+    trace = simulate(_paper(gains))
+    assert not trace.saturated.any()
+    i = trace.robot_ids.index("follower")
+    assert_allclose(trace.error[0, i], (*PAPER_E0_M, PAPER_ETHETA0_RAD), rtol=0.0, atol=1e-12)
+    gap = _closed_form_gap(trace, "follower", PAPER_E0_M, gains)
+    assert np.all(gap < CLOSED_FORM_TOL_M), gap
+    # Zero dynamics behind a straight leader: e^theta' = -(v_i / d) sin e^theta -> 0.
+    assert abs(trace.error[-1, i, 2]) < 1e-4
+    assert abs(trace.error[-1, i, 2]) < 1e-3 * PAPER_ETHETA0_RAD
+
+
+@pytest.mark.parametrize(
+    "commands",
+    [
+        [],
+        [{"phi_deg": 60.0}],
+        [{"l_m": 0.5}],
+        [{"l_m": 0.4, "phi_deg": -150.0}],
+    ],
+    ids=["case 1 constant", "case 2 phi* varies", "case 3 l* varies", "case 4 both vary"],
+)
+def test_continuous_errors_follow_the_closed_form_behind_a_circling_leader_in_all_four_cases(
+    commands: list[dict[str, Any]],
+) -> None:
+    scenario = _circling(commands)
+    trace = simulate(scenario)
+    assert not trace.saturated.any()
+    gap = _closed_form_gap(trace, "follower", PAPER_E0_M, (2.0, 0.7))
+    assert np.all(gap < CLOSED_FORM_TOL_M), gap
+    i = trace.robot_ids.index("follower")
+    ref = trace.reference[:, i]
+    # The leader drives its circle, 0.5 m to the left of its start: x = R sin(w t),
+    # y = R (1 - cos(w t)), w = v / R; RK4 of this smooth field is nearly exact.
+    wt = 0.1 * trace.time_s
+    assert_allclose(trace.pose[:, 0, 0], 0.5 * np.sin(wt), rtol=0.0, atol=1e-9)
+    assert_allclose(trace.pose[:, 0, 1], 0.5 * (1.0 - np.cos(wt)), rtol=0.0, atol=1e-9)
+    assert_allclose(trace.pose[:, 0, 2], wt, rtol=0.0, atol=1e-9)
+    # The requested change really happened: rates during it, targets at its end.
+    change = commands[0] if commands else {}
+    target_phi = math.radians(change.get("phi_deg", 120.0))
+    assert_allclose(ref[-1, 0], change.get("l_m", 0.30), rtol=1e-12)
+    assert abs(math.remainder(ref[-1, 1] - target_phi, 2.0 * math.pi)) < 1e-12
+    assert (np.abs(ref[:, 2]).max() > 0.0) == ("l_m" in change)
+    assert (np.abs(ref[:, 3]).max() > 0.0) == ("phi_deg" in change)
+
+
+def test_a_trace_holds_every_tick_and_nan_errors_for_leaders(paper_continuous: Trace) -> None:
+    trace = paper_continuous
+    assert trace.robot_ids == ("leader", "follower")
+    assert trace.leader_ids == (None, "leader")
+    assert_allclose(trace.time_s, np.arange(1001) * 0.02, rtol=0.0, atol=1e-12)
+    assert trace.pose.shape == (1001, 2, 3)
+    assert trace.twist.shape == trace.wheels.shape == (1001, 2, 2)
+    assert trace.saturated.shape == (1001, 2)
+    assert trace.reference.shape == (1001, 2, 4)
+    assert trace.error.shape == (1001, 2, 3)
+    assert np.isnan(trace.error[:, 0]).all()
+    assert np.isnan(trace.reference[:, 0]).all()
+    assert np.isfinite(trace.error[:, 1]).all()
+    specs = build_fleet(_paper((1.0, 1.0)))
+    assert_array_equal(trace.pose[0, 1], specs["follower"].initial_pose)
+    # A straight leader at 5 cm/s: x = v t, exactly up to RK4 of a constant field.
+    assert_allclose(trace.pose[:, 0, 0], 0.05 * trace.time_s, rtol=0.0, atol=1e-12)
+    assert_allclose(trace.pose[:, 0, 1:], 0.0, rtol=0.0, atol=1e-15)
+
+
+def test_the_duration_can_be_shortened_for_one_run() -> None:
+    trace = simulate(_paper((1.0, 1.0)), sampled=True, duration_s=0.5)
+    assert trace.time_s.shape == (26,)
+    assert_allclose(trace.time_s[-1], 0.5, rtol=1e-12)
+
+
+def test_sampled_mode_holds_each_command_for_one_tick(paper_sampled: Trace) -> None:
+    trace = paper_sampled
+    dt = 0.02
+    for k in (0, 1, 10, 500, 999):
+        expected = integrate_pose(trace.pose[k], trace.twist[k, :, 0], trace.twist[k, :, 1], dt)
+        assert_allclose(trace.pose[k + 1], expected, rtol=0.0, atol=1e-15)
+
+
+def test_sampled_errors_converge_but_miss_the_closed_form_by_more_than_continuous(
+    paper_continuous: Trace, paper_sampled: Trace
+) -> None:
+    assert not paper_sampled.saturated.any()
+    i = paper_sampled.robot_ids.index("follower")
+    assert np.abs(paper_sampled.error[-1, i]).max() < 1e-6
+    continuous_gap = _closed_form_gap(paper_continuous, "follower", PAPER_E0_M, (1.0, 1.0))
+    sampled_gap = _closed_form_gap(paper_sampled, "follower", PAPER_E0_M, (1.0, 1.0))
+    assert np.all(sampled_gap > 1e-5)  # what holding the command for 20 ms costs
+    assert np.all(sampled_gap > 100.0 * continuous_gap)
+    assert np.all(sampled_gap < 1e-2)  # but it stays close
+
+
+@pytest.mark.parametrize("sampled", [False, True], ids=["continuous", "sampled"])
+def test_a_three_robot_chain_converges(sampled: bool) -> None:
+    trace = simulate(_chain(), sampled=sampled)
+    assert trace.robot_ids == ("lead", "f1", "f2")
+    assert not trace.saturated.any()
+    for robot_id, e0 in (("f1", (0.1, -0.05, 20.0)), ("f2", (-0.05, 0.08, -25.0))):
+        i = trace.robot_ids.index(robot_id)
+        assert_allclose(
+            trace.error[0, i], (e0[0], e0[1], math.radians(e0[2])), rtol=0.0, atol=1e-12
+        )
+        assert np.abs(trace.error[-1, i, :2]).max() < 1e-4
+        assert abs(trace.error[-1, i, 2]) < 1e-3
+        gap = _closed_form_gap(trace, robot_id, (e0[0], e0[1]), (1.0, 1.0))
+        if sampled:
+            assert np.all(gap < 1e-2)
+        else:
+            # Exact even for a follower of a follower: its leader's twist is used as is.
+            assert np.all(gap < CLOSED_FORM_TOL_M), gap
+
+
+def test_a_low_wheel_limit_saturates_and_breaks_the_closed_form() -> None:
+    scenario = Scenario.model_validate({"robot": {"max_wheel_speed_rad_s": 10.0}})
+    trace = simulate(scenario, duration_s=4.0)
+    i = trace.robot_ids.index("follower")
+    assert trace.saturated[0, i]
+    assert np.abs(trace.wheels).max() <= 10.0 * (1.0 + 1e-12)
+    gap = _closed_form_gap(trace, "follower", PAPER_E0_M, (1.0, 1.0))
+    assert gap.max() > 1e-3
