@@ -6,6 +6,10 @@ Layout, all under ``formation/<fleet>/``:
 * ``robot/<id>/command``  FormationCommand, from the supervisor to robot ``<id>``
 * ``scenario``            ScenarioMessage, the run's scenario, from the supervisor
 * ``clock/...``           lockstep and start-of-run messages from the supervisor
+* ``supervisor/replies``  CommandReply: every operator request and the supervisor's answer
+* ``supervisor/request``  queryable: formation change requests (set, shape)
+* ``supervisor/status``   queryable: the fleet's health
+* ``supervisor/resume/<id>`` queryable: what a restarted robot needs to rejoin
 * ``alive/<role>/<id>``   liveliness tokens (never carry samples)
 """
 
@@ -23,10 +27,15 @@ __all__ = [
     "fleet_pattern",
     "parse_key",
     "remap_fleet",
+    "replies_key",
+    "request_key",
+    "resume_key",
+    "resume_pattern",
     "scenario_key",
     "start_key",
     "state_key",
     "state_pattern",
+    "status_key",
     "tick_key",
 ]
 
@@ -72,6 +81,26 @@ def tick_key(fleet: str) -> str:
     return f"{ROOT}/{_checked(fleet, 'fleet')}/clock/tick"
 
 
+def replies_key(fleet: str) -> str:
+    return f"{ROOT}/{_checked(fleet, 'fleet')}/supervisor/replies"
+
+
+def request_key(fleet: str) -> str:
+    return f"{ROOT}/{_checked(fleet, 'fleet')}/supervisor/request"
+
+
+def status_key(fleet: str) -> str:
+    return f"{ROOT}/{_checked(fleet, 'fleet')}/supervisor/status"
+
+
+def resume_key(fleet: str, robot_id: str) -> str:
+    return f"{ROOT}/{_checked(fleet, 'fleet')}/supervisor/resume/{_checked(robot_id, 'robot id')}"
+
+
+def resume_pattern(fleet: str) -> str:
+    return f"{ROOT}/{_checked(fleet, 'fleet')}/supervisor/resume/*"
+
+
 def alive_key(fleet: str, role: str, name: str) -> str:
     prefix = f"{ROOT}/{_checked(fleet, 'fleet')}/alive"
     return f"{prefix}/{_checked(role, 'role')}/{_checked(name, 'name')}"
@@ -105,6 +134,8 @@ def parse_key(key: str) -> KeyInfo | None:
         return KeyInfo(fleet, rest[1])
     if len(rest) == 3 and rest[0] == "alive":
         return KeyInfo(fleet, "alive", rest[2])
+    if rest == ["supervisor", "replies"]:
+        return KeyInfo(fleet, "reply")
     return None
 
 

@@ -17,16 +17,24 @@ from robots.scenario import Scenario
 __all__ = [
     "MESSAGE_TYPES",
     "SCHEMA_PREFIX",
+    "CommandReply",
     "ErrorState",
+    "FleetStatus",
     "FormationCommand",
     "LeaderStamp",
     "Message",
     "MessageError",
     "Pose2D",
     "ReferenceState",
+    "Request",
+    "RequestEnvelope",
+    "ResumeInfo",
     "RobotMode",
     "RobotState",
+    "RobotStatus",
     "ScenarioMessage",
+    "SetRequest",
+    "ShapeRequest",
     "StartMessage",
     "TickMessage",
     "Twist2D",
@@ -128,6 +136,87 @@ class FormationCommand(_Wire):
     duration_s: Annotated[float, Field(ge=0.0, le=3600.0, allow_inf_nan=False)]
     l_m: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] | None = None
     phi_rad: Finite | None = None
+    leader: Name | None = None
+    """A new leader from ``start_s`` on: the reference then blends from where the robot
+    is relative to it to the targets (or to the current values, where none is given)."""
+
+
+class SetRequest(_Wire):
+    """Change one follower's l*, phi* and/or its leader."""
+
+    kind: Literal["set"] = "set"
+    robot: Name
+    l_m: Finite | None = None
+    phi_rad: Finite | None = None
+    duration_s: Finite = 5.0
+    leader: Name | None = None
+
+
+class ShapeRequest(_Wire):
+    """Put every follower of a fleet leader into a named shape."""
+
+    kind: Literal["shape"] = "shape"
+    shape: Literal["line", "column", "wedge", "diamond"]
+    spacing_m: Finite
+    duration_s: Finite = 5.0
+    root: Name | None = None
+
+
+Request = Annotated[SetRequest | ShapeRequest, Field(discriminator="kind")]
+
+
+class RequestEnvelope(_Wire):
+    """What ``formation command`` sends as the payload of a request query."""
+
+    request: Request
+
+
+class CommandReply(_Wire):
+    """The supervisor's answer to a request: accepted from ``start_s``, or rejected."""
+
+    seq: Seq
+    stamp_ns: StampNs
+    accepted: bool
+    reason: str | None = None
+    start_s: Finite | None = None
+    request: Request | None = None
+    raw_request: str | None = None
+    """The request as received, when it did not even decode."""
+    commands: list[FormationCommand] = Field(default_factory=list)
+
+
+class RobotStatus(_Wire):
+    robot_id: Name
+    alive: bool
+    mode: RobotMode | None = None
+    leader: Name | None = None
+    sim_time_s: Finite | None = None
+    reference: ReferenceState | None = None
+    position_error_m: Finite | None = None
+    rejected_messages: int = 0
+    age_s: Finite | None = None
+    """Wall-clock age of the newest state the supervisor has from this robot."""
+
+
+class FleetStatus(_Wire):
+    seq: Seq
+    stamp_ns: StampNs
+    fleet: Name
+    started: bool
+    lockstep: bool
+    sim_time_s: Finite
+    robots: list[RobotStatus]
+
+
+class ResumeInfo(_Wire):
+    """What a robot that (re)joins a running fleet needs: its last published state, the
+    formation commands sent to it so far, and its current leader."""
+
+    seq: Seq
+    stamp_ns: StampNs
+    last_state: RobotState | None = None
+    commands: list[FormationCommand] = Field(default_factory=list)
+    leader: Name | None = None
 
 
 class ScenarioMessage(_Wire):
@@ -157,7 +246,9 @@ class TickMessage(_Wire):
     tick: Annotated[int, Field(ge=0)]
 
 
-Message = RobotState | FormationCommand | ScenarioMessage | StartMessage | TickMessage
+Message = (
+    RobotState | FormationCommand | ScenarioMessage | StartMessage | TickMessage | CommandReply
+)
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     "state": RobotState,
@@ -165,6 +256,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
     "scenario": ScenarioMessage,
     "start": StartMessage,
     "tick": TickMessage,
+    "reply": CommandReply,
 }
 """Message model by key kind (see ``bus.keys.parse_key``)."""
 

@@ -72,14 +72,15 @@ def router_config(
 
 def client_config(
     connect: str = DEFAULT_ENDPOINT, *, lease_ms: int = DEFAULT_LEASE_MS,
-    extra_config: Path | None = None,
+    extra_config: Path | None = None, wait_for_router: bool = True,
 ) -> zenoh.Config:
     """A client of the router at ``connect`` that waits for the router if it is not up yet
-    and reconnects if it goes away."""
+    and reconnects if it goes away; with ``wait_for_router`` False, opening fails after
+    about two seconds instead (for one-shot tools)."""
     config = _base("client", lease_ms, extra_config)
     config.insert_json5("connect/endpoints", json.dumps([connect]))
-    config.insert_json5("connect/timeout_ms", json.dumps(-1))
-    config.insert_json5("connect/exit_on_failure", json.dumps(False))
+    config.insert_json5("connect/timeout_ms", json.dumps(-1 if wait_for_router else 2000))
+    config.insert_json5("connect/exit_on_failure", json.dumps(not wait_for_router))
     config.insert_json5(
         "connect/retry",
         json.dumps({"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}),

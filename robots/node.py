@@ -3,12 +3,15 @@
 It publishes its state every control tick on ``formation/<fleet>/robot/<id>/state``;
 a follower subscribes to its leader's state and to its own command key. Real-time mode
 ticks against the wall clock from the supervisor's common start instant; lockstep mode
-steps once per supervisor tick, from the leader's state of that same tick.
+steps once per supervisor tick, from the leader's state of that same tick. A robot that
+joins a running fleet (a restart) asks the supervisor for its last published state and
+the commands sent to it, and carries on from there.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -18,17 +21,19 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bus.keys import alive_key, command_key, start_key, state_key, tick_key
+from bus.keys import alive_key, command_key, resume_key, start_key, state_key, tick_key
 from bus.messages import (
     FormationCommand,
     MessageError,
+    ResumeInfo,
     RobotState,
     StartMessage,
     TickMessage,
     decode,
 )
 from bus.session import ShutdownFlag, client_config, open_session
-from robots.agent import decide, make_state
+from robots.agent import decide, leader_pose_at, make_state
+from robots.controller import relative_position
 from robots.fleet import RobotSpec, build_fleet
 from robots.plant import integrate_pose
 from robots.reference import ReferenceChange, ReferenceSchedule
@@ -40,21 +45,31 @@ log = logging.getLogger("formation.robot")
 
 _WAIT_SLICE_S = 0.05
 """Longest uninterrupted wait, so a shutdown request is seen within this time."""
+_RESUME_TIMEOUT_S = 2.0
 
 
 @dataclass
 class _Inbox:
-    """What the zenoh callbacks hand to the control loop (callbacks never block)."""
+    """What the zenoh callbacks hand to the control loop (callbacks never block); guarded
+    by ``changed``'s lock where a field is written by a callback and read by the loop."""
 
-    leader: RobotState | None = None
-    leader_received_ns: int = 0
-    leader_by_seq: dict[int, RobotState] = field(default_factory=dict)
+    latest: dict[str, RobotState] = field(default_factory=dict)
+    """Newest state of each robot this one subscribes to (its leader, a future leader)."""
+    received_ns: dict[str, int] = field(default_factory=dict)
+    by_seq: dict[tuple[str, int], RobotState] = field(default_factory=dict)
+    """Lockstep: states of the leaders by (robot id, seq)."""
     commands: queue.SimpleQueue[FormationCommand] = field(default_factory=queue.SimpleQueue)
     ticks: queue.SimpleQueue[int] = field(default_factory=queue.SimpleQueue)
     start: StartMessage | None = None
     started: threading.Event = field(default_factory=threading.Event)
     changed: threading.Condition = field(default_factory=threading.Condition)
     rejected: int = 0
+
+
+@dataclass(frozen=True)
+class _LeaderSwitch:
+    leader: str
+    change: ReferenceChange
 
 
 class RobotNode:
@@ -78,11 +93,13 @@ class RobotNode:
         self.shutdown = shutdown
         self.inbox = _Inbox()
         self.pose = self.spec.initial_pose.copy()
+        self.leader_id = self.spec.leader_id
         # Scheduled changes come from the supervisor as commands, not from the file.
         self.reference: ReferenceSchedule | None = None
-        if self.spec.leader_id is not None:
+        if self.leader_id is not None:
             cfg = scenario.robot_by_id(robot_id)
-            self.reference = ReferenceSchedule.constant(cfg.l_m, float(np.radians(cfg.phi_deg)))
+            self.reference = ReferenceSchedule.constant(cfg.l_m, math.radians(cfg.phi_deg))
+        self._switches: list[_LeaderSwitch] = []
         self.seq = 0
         self._publisher = session.declare_publisher(state_key(fleet, robot_id))
         self._subscribers = [
@@ -90,16 +107,16 @@ class RobotNode:
             session.declare_subscriber(tick_key(fleet), self._on_tick),
             session.declare_subscriber(command_key(fleet, robot_id), self._on_command),
         ]
-        if self.spec.leader_id is not None:
-            self._subscribers.append(
-                session.declare_subscriber(state_key(fleet, self.spec.leader_id), self._on_leader)
-            )
+        self._leader_subs: dict[str, zenoh.Subscriber[None]] = {}
+        if self.leader_id is not None:
+            self._follow(self.leader_id)
         self._token = session.liveliness().declare_token(alive_key(fleet, "robot", robot_id))
 
     # -- callbacks (zenoh threads): decode, hand over, never block -------------------------
 
     def _reject(self, what: str, exc: Exception) -> None:
-        self.inbox.rejected += 1
+        with self.inbox.changed:
+            self.inbox.rejected += 1
         log.warning("rejected %s: %s", what, exc)
 
     def _on_start(self, sample: zenoh.Sample) -> None:
@@ -127,6 +144,9 @@ class RobotNode:
         if cmd.robot_id != self.spec.robot_id:
             self._reject("command", ValueError(f"addressed to {cmd.robot_id!r}"))
             return
+        if cmd.leader == self.spec.robot_id:
+            self._reject("command", ValueError("a robot cannot lead itself"))
+            return
         self.inbox.commands.put(cmd)
 
     def _on_leader(self, sample: zenoh.Sample) -> None:
@@ -135,32 +155,80 @@ class RobotNode:
         except MessageError as exc:
             self._reject("leader state", exc)
             return
-        if state.robot_id != self.spec.leader_id:
-            self._reject("leader state", ValueError(f"from {state.robot_id!r}"))
+        expected = str(sample.key_expr).split("/")[-2]
+        if state.robot_id != expected:
+            self._reject("leader state", ValueError(
+                f"state of {state.robot_id!r} on {expected!r}'s key"))
             return
         with self.inbox.changed:
-            current = self.inbox.leader
+            current = self.inbox.latest.get(state.robot_id)
             if current is None or state.sim_time_s >= current.sim_time_s:
-                self.inbox.leader = state
-                self.inbox.leader_received_ns = time.time_ns()
+                self.inbox.latest[state.robot_id] = state
+                self.inbox.received_ns[state.robot_id] = time.time_ns()
             if self.inbox.start is not None and self.inbox.start.lockstep:
-                self.inbox.leader_by_seq[state.seq] = state
+                self.inbox.by_seq[(state.robot_id, state.seq)] = state
             self.inbox.changed.notify_all()
 
-    # -- the loop ----------------------------------------------------------------------------
+    # -- leaders and references ---------------------------------------------------------------
 
-    def _apply_commands(self) -> None:
+    def _follow(self, leader_id: str) -> None:
+        if leader_id not in self._leader_subs:
+            self._leader_subs[leader_id] = self.session.declare_subscriber(
+                state_key(self.fleet, leader_id), self._on_leader
+            )
+
+    def _unfollow_others(self) -> None:
+        keep = {self.leader_id} | {s.leader for s in self._switches}
+        for rid in [r for r in self._leader_subs if r not in keep]:
+            self._leader_subs.pop(rid).undeclare()
+            with self.inbox.changed:
+                self.inbox.latest.pop(rid, None)
+
+    def _apply(self, cmd: FormationCommand) -> None:
+        if self.reference is None:
+            self._reject("command", ValueError("this robot has no leader"))
+            return
+        change = ReferenceChange(cmd.start_s, cmd.duration_s, cmd.l_m, cmd.phi_rad)
+        if cmd.leader is not None and cmd.leader != self.leader_id:
+            self._follow(cmd.leader)
+            self._switches.append(_LeaderSwitch(cmd.leader, change))
+            self._switches.sort(key=lambda s: s.change.t0_s)
+        else:
+            self.reference = self.reference.with_change(change)
+
+    def _apply_commands(self, t_s: float) -> None:
         while True:
             try:
-                cmd = self.inbox.commands.get_nowait()
+                self._apply(self.inbox.commands.get_nowait())
             except queue.Empty:
-                return
-            if self.reference is None:
-                self._reject("command", ValueError("this robot has no leader"))
-                continue
-            self.reference = self.reference.with_change(
-                ReferenceChange(cmd.start_s, cmd.duration_s, cmd.l_m, cmd.phi_rad)
-            )
+                break
+        while self._switches and self._switches[0].change.t0_s <= t_s:
+            if not self._switch_leader(self._switches[0], t_s):
+                break  # no state from the new leader yet: keep the old one a little longer
+            self._switches.pop(0)
+            self._unfollow_others()
+
+    def _switch_leader(self, switch: _LeaderSwitch, t_s: float) -> bool:
+        """Take the new leader; the reference starts from where this robot is relative to
+        it now and blends to the targets (or to the current values where none is given)."""
+        with self.inbox.changed:
+            state = self.inbox.latest.get(switch.leader)
+        if state is None or self.reference is None:
+            return False
+        rel = relative_position(self.pose, leader_pose_at(state, t_s, True),
+                                self.spec.lookahead_m)
+        now = self.reference.sample(t_s)
+        c = switch.change
+        target_l = c.l_m if c.l_m is not None else float(now.l_m)
+        target_phi = c.phi_rad if c.phi_rad is not None else float(now.phi_rad)
+        self.reference = ReferenceSchedule.constant(
+            float(np.hypot(rel[0], rel[1])), float(np.arctan2(rel[1], rel[0]))
+        ).with_change(ReferenceChange(t_s, c.duration_s, target_l, target_phi))
+        log.info("now following %s (was %s)", switch.leader, self.leader_id)
+        self.leader_id = switch.leader
+        return True
+
+    # -- the loop ----------------------------------------------------------------------------
 
     def _publish(self, t_s: float, leader: RobotState | None, fresh: bool, predict: bool
                  ) -> tuple[float, float]:
@@ -184,6 +252,37 @@ class RobotNode:
                     self._on_start(reply.ok)
         return None
 
+    def _resume(self) -> None:
+        """Rejoin a running fleet where this robot's last published state left off."""
+        info: ResumeInfo | None = None
+        replies = self.session.get(resume_key(self.fleet, self.spec.robot_id),
+                                   timeout=_RESUME_TIMEOUT_S)
+        for reply in replies:
+            if reply.ok is not None:
+                try:
+                    info = decode(ResumeInfo, reply.ok.payload.to_bytes())
+                except MessageError as exc:
+                    log.warning("ignored a resume reply that does not validate: %s", exc)
+        if info is None:
+            log.warning("no resume information from the supervisor; starting afresh")
+            return
+        if info.last_state is not None:
+            p = info.last_state.pose
+            self.pose = np.array([p.x_m, p.y_m, p.theta_rad], dtype=np.float64)
+            self.seq = info.last_state.seq + 1
+            ref = info.last_state.reference
+            if ref is not None and self.reference is not None:
+                self.reference = ReferenceSchedule.constant(ref.l_m, ref.phi_rad)
+        since = -math.inf if info.last_state is None else info.last_state.sim_time_s
+        if info.leader is not None and info.leader != self.leader_id:
+            self.leader_id = info.leader
+            self._follow(info.leader)
+            self._unfollow_others()
+        for cmd in info.commands:
+            if cmd.start_s + cmd.duration_s > since:
+                self._apply(cmd.model_copy(update={"leader": None}))
+        log.info("resumed at seq %d from pose %s", self.seq, self.pose.tolist())
+
     def run(self) -> int:
         start = self._wait_start()
         if start is None:
@@ -193,11 +292,22 @@ class RobotNode:
             return self._run_lockstep(ticks)
         return self._run_realtime(start, ticks)
 
+    def _leader_now(self, now_ns: int) -> tuple[RobotState | None, bool]:
+        if self.leader_id is None:
+            return None, True
+        timeout_ns = round(self.scenario.leader_timeout() * 1e9)
+        with self.inbox.changed:
+            leader = self.inbox.latest.get(self.leader_id)
+            received = self.inbox.received_ns.get(self.leader_id, 0)
+        return leader, leader is not None and now_ns - received <= timeout_ns
+
     def _run_realtime(self, start: StartMessage, ticks: int) -> int:
         dt_s = self.scenario.tick_s()
         dt_ns = round(dt_s * 1e9)
-        timeout_ns = round(self.scenario.leader_timeout() * 1e9)
         k = 0
+        if time.time_ns() > start.start_ns + dt_ns:
+            self._resume()
+            k = math.ceil((time.time_ns() - start.start_ns) / dt_ns)
         while k <= ticks and not self.shutdown.requested:
             deadline_ns = start.start_ns + k * dt_ns
             now = time.time_ns()
@@ -205,10 +315,10 @@ class RobotNode:
                 self.shutdown.wait((deadline_ns - now) / 1e9)
                 continue
             # A late tick still runs, at its own sim time: one state per tick, none skipped.
-            self._apply_commands()
-            leader = self.inbox.leader
-            fresh = leader is not None and now - self.inbox.leader_received_ns <= timeout_ns
-            v, w = self._publish(k * dt_s, leader, fresh, self.scenario.predict_leader)
+            t_s = k * dt_s
+            self._apply_commands(t_s)
+            leader, fresh = self._leader_now(now)
+            v, w = self._publish(t_s, leader, fresh, self.scenario.predict_leader)
             if k < ticks:
                 self.pose = integrate_pose(self.pose, v, w, dt_s)
             k += 1
@@ -223,10 +333,10 @@ class RobotNode:
             if tick != k:
                 log.error("lockstep: expected tick %d, got %d", k, tick)
                 return 1
-            self._apply_commands()
+            self._apply_commands(k * dt_s)
             leader = None
-            if self.spec.leader_id is not None:
-                leader = self._leader_state(k)
+            if self.leader_id is not None:
+                leader = self._leader_state(self.leader_id, k)
                 if leader is None:
                     return 0 if self.shutdown.requested else 1
             v, w = self._publish(k * dt_s, leader, True, predict=False)
@@ -242,20 +352,22 @@ class RobotNode:
                 continue
         return None
 
-    def _leader_state(self, seq: int) -> RobotState | None:
+    def _leader_state(self, leader_id: str, seq: int) -> RobotState | None:
         with self.inbox.changed:
-            while seq not in self.inbox.leader_by_seq:
+            while (leader_id, seq) not in self.inbox.by_seq:
                 if self.shutdown.requested:
                     return None
                 self.inbox.changed.wait(_WAIT_SLICE_S)
-            state = self.inbox.leader_by_seq.pop(seq)
-            for old in [s for s in self.inbox.leader_by_seq if s < seq]:
-                del self.inbox.leader_by_seq[old]
+            state = self.inbox.by_seq.pop((leader_id, seq))
+            for old in [key for key in self.inbox.by_seq if key[1] < seq]:
+                del self.inbox.by_seq[old]
             return state
 
     def close(self) -> None:
         self._token.undeclare()
         for sub in self._subscribers:
+            sub.undeclare()
+        for sub in self._leader_subs.values():
             sub.undeclare()
         self._publisher.undeclare()
 

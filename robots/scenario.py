@@ -175,6 +175,7 @@ class Scenario(_Strict):
     predict_leader: bool = True
     leader_timeout_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] | None = None
     on_failure: Literal["stop", "continue"] = "stop"
+    min_separation_m: Positive | None = None
     robot: RobotDefaults = RobotDefaults()
     robots: Annotated[list[RobotConfig], Field(min_length=1)] = Field(
         default_factory=_paper_robots
@@ -224,6 +225,15 @@ class Scenario(_Strict):
         if self.leader_timeout_s is not None:
             return self.leader_timeout_s
         return 5.0 / self.control_rate_hz
+
+    def min_separation(self) -> float:
+        """Smallest l* a command may ask for: ``min_separation_m``, or by default
+        2 (D + r) + d of the largest robot, so that with |p_j - p_i| >= l* - d two robot
+        bodies of radius D + r cannot touch wherever the look-ahead point sits."""
+        if self.min_separation_m is not None:
+            return self.min_separation_m
+        sizes = [r.physical(self.robot) for r in self.robots]
+        return max(2.0 * (p.half_axle_m + p.wheel_radius_m) + p.lookahead_m for p in sizes)
 
     def tick_s(self) -> float:
         return 1.0 / self.control_rate_hz

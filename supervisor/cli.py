@@ -42,6 +42,12 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return run_analyze(args.log, json_out=args.json, plots_dir=args.plots)
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from supervisor.export_cmd import run_export
+
+    return run_export(args.log, args.foxglove)
+
+
 def _fleet_of(args: argparse.Namespace, scenario_name: str) -> str:
     fleet: str = args.fleet or scenario_name
     return fleet
@@ -93,6 +99,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     ))
 
 
+def _cmd_command(args: argparse.Namespace) -> int:
+    from supervisor.command_cmd import run_command
+
+    return run_command(args)
+
+
+def _any_float(text: str) -> float:
+    """A number as typed (NaN and infinities included): the supervisor validates values."""
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -124,6 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, help="also write the report as JSON here ('-' = stdout)")
     p.add_argument("--plots", type=Path, help="write the paper's figures as PNGs into this folder")
     p.set_defaults(func=_cmd_analyze)
+
+    p = sub.add_parser("export", help="a copy of a recording with Foxglove 3D messages added")
+    p.add_argument("log", type=Path, help="MCAP recording")
+    p.add_argument("--foxglove", type=Path, required=True, metavar="OUT.mcap",
+                   help="write the recording plus foxglove.FrameTransform/SceneUpdate here")
+    p.set_defaults(func=_cmd_export)
 
     def network(p: argparse.ArgumentParser, connect: bool = True) -> None:
         if connect:
@@ -167,6 +193,28 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start only once a recorder of the fleet is alive")
     network(p)
     p.set_defaults(func=_cmd_supervisor)
+
+    p = sub.add_parser("command", help="change a running formation, or show its status")
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    a = actions.add_parser("set", help="change one follower's l*, phi* and/or leader")
+    a.add_argument("robot")
+    a.add_argument("--l-m", type=_any_float, help="desired distance l* (m)")
+    a.add_argument("--phi-deg", type=_any_float, help="desired bearing phi* (degrees)")
+    a.add_argument("--duration-s", type=_any_float, help="blend duration (default 5 s)")
+    a.add_argument("--leader", help="follow this robot instead")
+    a.add_argument("--json", action="store_true", help="print the whole reply as JSON")
+    a = actions.add_parser("shape", help="arrange every follower in a shape")
+    a.add_argument("shape", choices=["line", "column", "wedge", "diamond"])
+    a.add_argument("--spacing-m", type=_any_float, required=True, help="spacing (m)")
+    a.add_argument("--duration-s", type=_any_float, help="blend duration (default 5 s)")
+    a.add_argument("--root", help="the fleet leader to arrange around (default: the first)")
+    a.add_argument("--json", action="store_true", help="print the whole reply as JSON")
+    a = actions.add_parser("status", help="every robot: alive, mode, leader, reference, error")
+    a.add_argument("--json", action="store_true", help="machine-readable output")
+    for a in actions.choices.values():
+        a.add_argument("--fleet", default="paper", help="fleet name (default: paper)")
+        network(a)
+    p.set_defaults(func=_cmd_command)
 
     p = sub.add_parser("record", help="record a fleet's traffic to MCAP")
     p.add_argument("out", type=Path, metavar="OUT.mcap")

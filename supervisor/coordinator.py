@@ -22,22 +22,33 @@ from bus.keys import (
     alive_pattern,
     command_key,
     parse_key,
+    replies_key,
+    request_key,
+    resume_pattern,
     scenario_key,
     start_key,
     state_pattern,
+    status_key,
     tick_key,
 )
 from bus.messages import (
+    CommandReply,
+    FleetStatus,
     FormationCommand,
     MessageError,
+    RequestEnvelope,
+    ResumeInfo,
     RobotState,
+    RobotStatus,
     ScenarioMessage,
     StartMessage,
     TickMessage,
     decode,
 )
 from bus.session import ShutdownFlag, client_config, open_session
+from robots.fleet import build_fleet
 from robots.scenario import Scenario
+from supervisor.validation import FleetView, RequestRejectedError, RobotView, plan_request
 
 __all__ = ["COMMAND_LEAD_S", "START_DELAY_S", "Supervisor", "run_supervisor"]
 
@@ -53,11 +64,18 @@ LOCKSTEP_TICK_TIMEOUT_S = 10.0
 
 @dataclass
 class _FleetView:
-    """What the supervisor knows of the fleet, updated by zenoh callbacks."""
+    """What the supervisor knows of the fleet, updated by zenoh callbacks; every field is
+    guarded by ``changed``'s lock."""
 
     alive: dict[str, set[str]] = field(default_factory=dict)
     last_seq: dict[str, int] = field(default_factory=dict)
     last_time_s: dict[str, float] = field(default_factory=dict)
+    latest: dict[str, RobotState] = field(default_factory=dict)
+    received_ns: dict[str, int] = field(default_factory=dict)
+    leaders: dict[str, str | None] = field(default_factory=dict)
+    targets: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Per follower, the (l*, phi*) its reference ends at after every accepted change."""
+    history: dict[str, list[FormationCommand]] = field(default_factory=dict)
     changed: threading.Condition = field(default_factory=threading.Condition)
 
 
@@ -85,7 +103,15 @@ class Supervisor:
         self.robot_ids = [r.id for r in scenario.robots]
         self.wait_for_recorder = wait_for_recorder
         self.view = _FleetView()
+        self.specs = build_fleet(scenario)
+        for r in scenario.robots:
+            self.view.leaders[r.id] = r.leader
+            if r.leader is not None:
+                self.view.targets[r.id] = (r.l_m, math.radians(r.phi_deg))
         self.start: StartMessage | None = None
+        self._tick = 0
+        self._reply_seq = 0
+        self._status_seq = 0
         self._command_seq: dict[str, int] = {}
         self._pending = sorted(
             scenario.commands, key=lambda c: max(0.0, c.at_s - COMMAND_LEAD_S)
@@ -96,6 +122,9 @@ class Supervisor:
             ),
             session.declare_subscriber(state_pattern(fleet), self._on_state),
             session.declare_queryable(start_key(fleet), self._on_start_query),
+            session.declare_queryable(request_key(fleet), self._on_request),
+            session.declare_queryable(status_key(fleet), self._on_status),
+            session.declare_queryable(resume_pattern(fleet), self._on_resume),
         ]
         self._token = session.liveliness().declare_token(
             alive_key(fleet, "supervisor", "supervisor")
@@ -126,11 +155,131 @@ class Supervisor:
         with self.view.changed:
             self.view.last_seq[state.robot_id] = state.seq
             self.view.last_time_s[state.robot_id] = state.sim_time_s
+            self.view.latest[state.robot_id] = state
+            self.view.received_ns[state.robot_id] = time.time_ns()
             self.view.changed.notify_all()
 
     def _on_start_query(self, query: zenoh.Query) -> None:
         if self.start is not None:
             query.reply(start_key(self.fleet), self.start.model_dump_json().encode())
+
+    def sim_time_s(self) -> float:
+        """The fleet's sim time now: the wall time since the start, or the lockstep tick."""
+        if self.start is None:
+            return 0.0
+        if self.lockstep:
+            return self._tick / self.scenario.control_rate_hz
+        return max(0.0, (time.time_ns() - self.start.start_ns) / 1e9)
+
+    def _fleet_view(self) -> FleetView:
+        robots = {}
+        for rid, spec in self.specs.items():
+            state = self.view.latest.get(rid)
+            robots[rid] = RobotView(
+                robot_id=rid,
+                leader=self.view.leaders[rid],
+                wheel_radius_m=spec.geometry.wheel_radius_m,
+                lookahead_m=spec.lookahead_m,
+                max_wheel_speed_rad_s=spec.geometry.max_wheel_speed_rad_s,
+                pose=None if state is None else (state.pose.x_m, state.pose.y_m,
+                                                 state.pose.theta_rad),
+                twist=None if state is None else (state.twist.v_mps, state.twist.omega_rad_s),
+                reference=self.view.targets.get(rid),
+            )
+        return FleetView(robots, self.scenario.min_separation())
+
+    def _next_command_seq(self, robot_id: str) -> int:
+        seq = self._command_seq.get(robot_id, 0)
+        self._command_seq[robot_id] = seq + 1
+        return seq
+
+    def _send(self, commands: list[FormationCommand]) -> None:
+        """Publish accepted commands and remember them (for status, resume and validation);
+        the caller holds the view's lock."""
+        for cmd in commands:
+            self.session.put(command_key(self.fleet, cmd.robot_id), cmd.model_dump_json().encode())
+            self.view.history.setdefault(cmd.robot_id, []).append(cmd)
+            if cmd.leader is not None:
+                self.view.leaders[cmd.robot_id] = cmd.leader
+            old = self.view.targets.get(cmd.robot_id, (0.0, 0.0))
+            self.view.targets[cmd.robot_id] = (
+                cmd.l_m if cmd.l_m is not None else old[0],
+                cmd.phi_rad if cmd.phi_rad is not None else old[1],
+            )
+            log.info("sent %s", cmd.model_dump_json())
+
+    def _on_request(self, query: zenoh.Query) -> None:
+        raw = b"" if query.payload is None else query.payload.to_bytes()
+        now_ns = time.time_ns()
+        with self.view.changed:
+            self._reply_seq += 1
+            try:
+                envelope = decode(RequestEnvelope, raw)
+            except MessageError as exc:
+                reply = CommandReply(seq=self._reply_seq, stamp_ns=now_ns, accepted=False,
+                                     reason=f"malformed request: {exc}",
+                                     raw_request=raw[:2000].decode("utf-8", "replace"))
+            else:
+                reply = self._answer(envelope, now_ns)
+            data = reply.model_dump_json().encode()
+            self.session.put(replies_key(self.fleet), data)
+        query.reply(request_key(self.fleet), data)
+        log.info("request %s: %s", "accepted" if reply.accepted else "rejected",
+                 reply.reason or reply.start_s)
+
+    def _answer(self, envelope: RequestEnvelope, now_ns: int) -> CommandReply:
+        # Start on a tick a little ahead, so that every follower has the command in time
+        # and all begin together.
+        rate = self.scenario.control_rate_hz
+        start_s = math.ceil((self.sim_time_s() + COMMAND_LEAD_S) * rate - 1e-9) / rate
+        try:
+            commands = plan_request(self._fleet_view(), envelope.request, start_s, now_ns,
+                                    self._next_command_seq)
+        except RequestRejectedError as exc:
+            return CommandReply(seq=self._reply_seq, stamp_ns=now_ns, accepted=False,
+                                reason=str(exc), request=envelope.request)
+        self._send(commands)
+        return CommandReply(seq=self._reply_seq, stamp_ns=now_ns, accepted=True,
+                            start_s=start_s, request=envelope.request, commands=commands)
+
+    def status(self) -> FleetStatus:
+        now = time.time_ns()
+        with self.view.changed:
+            alive = self.view.alive.get("robot", set())
+            robots = []
+            for rid in self.robot_ids:
+                st = self.view.latest.get(rid)
+                err = None if st is None or st.error is None else math.hypot(st.error.ex_m,
+                                                                            st.error.ey_m)
+                robots.append(RobotStatus(
+                    robot_id=rid, alive=rid in alive,
+                    mode=None if st is None else st.mode,
+                    leader=self.view.leaders[rid],
+                    sim_time_s=None if st is None else st.sim_time_s,
+                    reference=None if st is None else st.reference,
+                    position_error_m=err,
+                    rejected_messages=0 if st is None else st.rejected_messages,
+                    age_s=None if st is None else (now - self.view.received_ns[rid]) / 1e9,
+                ))
+            self._status_seq += 1
+            return FleetStatus(seq=self._status_seq, stamp_ns=now, fleet=self.fleet,
+                               started=self.start is not None, lockstep=self.lockstep,
+                               sim_time_s=self.sim_time_s(), robots=robots)
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        query.reply(status_key(self.fleet), self.status().model_dump_json().encode())
+
+    def _on_resume(self, query: zenoh.Query) -> None:
+        robot_id = str(query.key_expr).rsplit("/", 1)[-1]
+        if robot_id not in self.specs:
+            return
+        with self.view.changed:
+            info = ResumeInfo(
+                seq=0, stamp_ns=time.time_ns(), last_state=self.view.latest.get(robot_id),
+                commands=list(self.view.history.get(robot_id, [])),
+                leader=self.view.leaders[robot_id],
+            )
+        query.reply(str(query.key_expr), info.model_dump_json().encode())
 
     # -- the run ---------------------------------------------------------------------------------
 
@@ -153,17 +302,16 @@ class Supervisor:
         return missing
 
     def _send_due_commands(self, t_s: float) -> None:
+        """Send the scenario's scheduled changes that are due ``COMMAND_LEAD_S`` ahead."""
         while self._pending and max(0.0, self._pending[0].at_s - COMMAND_LEAD_S) <= t_s:
             c = self._pending.pop(0)
-            seq = self._command_seq.get(c.robot, 0)
-            self._command_seq[c.robot] = seq + 1
-            cmd = FormationCommand(
-                seq=seq, stamp_ns=time.time_ns(), robot_id=c.robot, start_s=c.at_s,
-                duration_s=c.duration_s, l_m=c.l_m,
-                phi_rad=None if c.phi_deg is None else math.radians(c.phi_deg),
-            )
-            self.session.put(command_key(self.fleet, c.robot), cmd.model_dump_json().encode())
-            log.info("sent %s", cmd.model_dump_json())
+            with self.view.changed:
+                cmd = FormationCommand(
+                    seq=self._next_command_seq(c.robot), stamp_ns=time.time_ns(),
+                    robot_id=c.robot, start_s=c.at_s, duration_s=c.duration_s, l_m=c.l_m,
+                    phi_rad=None if c.phi_deg is None else math.radians(c.phi_deg),
+                )
+                self._send([cmd])
 
     def begin(self) -> StartMessage:
         """Publish the scenario and the common start instant."""
@@ -187,9 +335,12 @@ class Supervisor:
             t_s = (time.time_ns() - self.start.start_ns) / 1e9
             self._send_due_commands(t_s)
             with self.view.changed:
+                alive = self.view.alive.get("robot", set())
+                # A robot that died counts as done (the launcher decides whether that
+                # stops the run); once alive again it has to reach the end like the rest.
                 done = all(self.view.last_time_s.get(r, -1.0) >= final_s - 1e-9
-                           for r in self.robot_ids)
-                gone = not self.view.alive.get("robot")
+                           or (r not in alive and t_s > final_s) for r in self.robot_ids)
+                gone = not alive
             if done:
                 return 0
             if gone and t_s > 0.0:
@@ -204,6 +355,7 @@ class Supervisor:
     def run_lockstep(self) -> int:
         tick_s = 1.0 / self.scenario.control_rate_hz
         for k in range(self.ticks + 1):
+            self._tick = k
             self._send_due_commands(k * tick_s)
             self.session.put(
                 tick_key(self.fleet),

@@ -6,9 +6,12 @@ import os
 import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["free_endpoint", "formation", "processes_mentioning"]
+from bus.messages import RobotState
+
+__all__ = ["FleetWatcher", "formation", "free_endpoint", "processes_mentioning", "start_fleet"]
 
 
 def free_endpoint() -> str:
@@ -28,6 +31,16 @@ def formation(*args: str, timeout_s: float = 120.0, cwd: Path | None = None
     )
 
 
+def start_fleet(scenario: Path, record: Path, endpoint: str, *extra: str
+                ) -> subprocess.Popen[str]:
+    """``formation run`` in the background; the caller must wait for it or kill it."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "supervisor.cli", "run", str(scenario), "--record", str(record),
+         "--listen", endpoint, "--quiet", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+
+
 def processes_mentioning(text: str) -> list[str]:
     """Command lines of live processes (other than this one) that contain ``text``."""
     found = []
@@ -43,3 +56,55 @@ def processes_mentioning(text: str) -> list[str]:
         if text in cmdline and state != "Z":
             found.append(f"{pid}: {cmdline}")
     return found
+
+
+class FleetWatcher:
+    """A zenoh client in the test process that collects a fleet's robot states, so a test
+    can wait for a message (bounded) instead of sleeping. Use as a context manager."""
+
+    def __init__(self, endpoint: str, fleet: str) -> None:
+        import threading
+
+        import zenoh
+
+        from bus.keys import state_pattern
+        from bus.session import client_config
+
+        self._session = zenoh.open(client_config(endpoint))
+        self.states: list[RobotState] = []
+        self.changed = threading.Condition()
+        self._sub = self._session.declare_subscriber(state_pattern(fleet), self._on_state)
+
+    def _on_state(self, sample: object) -> None:
+        from bus.messages import RobotState, decode
+
+        state = decode(RobotState, sample.payload.to_bytes())  # type: ignore[attr-defined]
+        with self.changed:
+            self.states.append(state)
+            self.changed.notify_all()
+
+    def wait_for(self, predicate: Callable[[RobotState], bool], timeout_s: float = 30.0,
+                 after: int = 0) -> tuple[int, RobotState]:
+        """The first state (index, state) from index ``after`` on that satisfies
+        ``predicate``; fails the test after ``timeout_s``."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        with self.changed:
+            i = after
+            while True:
+                while i < len(self.states):
+                    if predicate(self.states[i]):
+                        return i, self.states[i]
+                    i += 1
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise AssertionError(f"no matching state within {timeout_s} s")
+                self.changed.wait(remaining)
+
+    def __enter__(self) -> FleetWatcher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._sub.undeclare()
+        self._session.close()

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fleet_helpers import formation, free_endpoint, processes_mentioning
 from mcap.reader import make_reader
 
-from fleet_helpers import formation, free_endpoint, processes_mentioning
 from robots.scenario import load_scenario
 from robots.simulation import simulate
 from supervisor.analysis import load_series
@@ -185,7 +185,7 @@ def test_two_fleets_on_different_ports_do_not_hear_each_other(
              str(paths[name]), "--listen", free_endpoint(), "--quiet"],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )
-    for name, proc in procs.items():
+    for proc in procs.values():
         out, _ = proc.communicate(timeout=120)
         assert proc.returncode == 0, out
     for name, path in paths.items():

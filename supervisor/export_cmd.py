@@ -1,0 +1,198 @@
+"""``formation export --foxglove``: a copy of a recording with Foxglove 3D messages beside it.
+
+Every original schema, channel, message (log and publish time, sequence, bytes) and
+metadata record is copied unchanged. For each robot state two messages are added, at the
+state's log and publish time: a ``foxglove.FrameTransform`` on ``formation/<fleet>/tf``
+and a ``foxglove.SceneUpdate`` on ``formation/<fleet>/scene`` (see ``bus.foxglove``).
+Robots are drawn with the geometry of the scenario stored in the log.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from mcap.records import Channel
+from mcap.writer import CompressionType, Writer
+
+from bus.foxglove import (
+    FRAME_TRANSFORM,
+    SCENE_UPDATE,
+    frame_transform,
+    scene_topic,
+    scene_update,
+    schema_data,
+    transform_topic,
+)
+from bus.keys import parse_key
+from bus.messages import MessageError, RobotState, ScenarioMessage, decode, schema_name
+from bus.recording import PROFILE, LoggedMessage, LogReader
+from robots.errors import LogError
+from robots.scenario import RobotDefaults, Scenario
+
+__all__ = ["run_export"]
+
+_STATE_SCHEMA = schema_name(RobotState)
+GeometryOf = Callable[[str], RobotDefaults]
+
+
+def _stored_scenario(log_path: Path) -> Scenario | None:
+    """The run's scenario: the first metadata record or scenario message in the log."""
+    reader = LogReader(log_path)
+    for msg in reader.messages():
+        with contextlib.suppress(LogError):  # a broken record: try the scenario message
+            found = reader.scenario()
+            if found is not None:
+                return found[1]
+        info = parse_key(msg.topic)
+        if info is not None and info.kind == "scenario":
+            with contextlib.suppress(MessageError):
+                return decode(ScenarioMessage, msg.data).scenario
+    return None
+
+
+def _geometry_lookup(scenario: Scenario | None) -> GeometryOf:
+    fleet_default = RobotDefaults() if scenario is None else scenario.robot
+    own = {} if scenario is None else {
+        r.id: r.physical(scenario.robot) for r in scenario.robots
+    }
+    return lambda robot_id: own.get(robot_id, fleet_default)
+
+
+class _Export:
+    """The output file: original channels mapped one to one, Foxglove channels per fleet."""
+
+    def __init__(self, writer: Writer, reader: LogReader, geometry: GeometryOf) -> None:
+        self._writer = writer
+        self._reader = reader
+        self._geometry = geometry
+        self._schema_ids: dict[int, int] = {0: 0}
+        self._channel_ids: dict[int, int] = {}
+        self._by_topic_schema: dict[tuple[str, str], int] = {}
+        self._foxglove_schemas: dict[str, int] = {}
+        self._foxglove_channels: dict[str, tuple[int, list[int]]] = {}
+        self.copied = 0
+        self.transforms = 0
+        self.undecodable_states = 0
+        self.foxglove_topics: list[str] = []
+
+    def _copy_channel(self, original_id: int, channel: Channel) -> int:
+        if original_id not in self._channel_ids:
+            if channel.schema_id not in self._schema_ids:
+                s = self._reader.schemas[channel.schema_id]
+                self._schema_ids[channel.schema_id] = self._writer.register_schema(
+                    s.name, s.encoding, s.data
+                )
+            self._channel_ids[original_id] = self._writer.register_channel(
+                channel.topic, channel.message_encoding, self._schema_ids[channel.schema_id],
+                dict(channel.metadata),
+            )
+        return self._channel_ids[original_id]
+
+    def _original_channel(self, msg: LoggedMessage) -> int:
+        """The original channel of ``msg``, found by topic and schema name: LoggedMessage
+        does not carry the channel id, and a topic can have a second, schema-less channel
+        for bytes that did not decode."""
+        key = (msg.topic, msg.schema_name)
+        if key not in self._by_topic_schema:
+            taken = set(self._by_topic_schema.values())
+            for cid, ch in self._reader.channels.items():
+                schema = self._reader.schemas.get(ch.schema_id)
+                name = schema.name if schema is not None else ""
+                if cid not in taken and ch.topic == msg.topic and name == msg.schema_name:
+                    self._by_topic_schema[key] = cid
+                    break
+            else:
+                raise LogError(f"{self._reader.path}: no channel for topic {msg.topic!r}")
+        return self._by_topic_schema[key]
+
+    def copy(self, msg: LoggedMessage) -> None:
+        cid = self._original_channel(msg)
+        out = self._copy_channel(cid, self._reader.channels[cid])
+        self._writer.add_message(out, log_time=msg.log_time_ns, data=msg.data,
+                                 publish_time=msg.publish_time_ns, sequence=msg.sequence)
+        self.copied += 1
+
+    def _foxglove(self, topic: str, schema: str, payload: object, msg: LoggedMessage) -> None:
+        if topic not in self._foxglove_channels:
+            if schema not in self._foxglove_schemas:
+                self._foxglove_schemas[schema] = self._writer.register_schema(
+                    schema, "jsonschema", schema_data(schema)
+                )
+            channel = self._writer.register_channel(topic, "json", self._foxglove_schemas[schema])
+            self._foxglove_channels[topic] = (channel, [0])
+            self.foxglove_topics.append(topic)
+        channel, counter = self._foxglove_channels[topic]
+        self._writer.add_message(
+            channel, log_time=msg.log_time_ns, publish_time=msg.publish_time_ns,
+            sequence=counter[0] & 0xFFFFFFFF,
+            data=json.dumps(payload, separators=(",", ":")).encode(),
+        )
+        counter[0] += 1
+
+    def add_foxglove(self, msg: LoggedMessage) -> None:
+        """The 3D messages of ``msg`` when it is a robot state; nothing otherwise."""
+        info = parse_key(msg.topic)
+        if info is None or info.kind != "state" or msg.schema_name != _STATE_SCHEMA:
+            return
+        try:
+            state = decode(RobotState, msg.data)
+        except MessageError:
+            self.undecodable_states += 1
+            return
+        self._foxglove(transform_topic(info.fleet), FRAME_TRANSFORM, frame_transform(state), msg)
+        self._foxglove(scene_topic(info.fleet), SCENE_UPDATE,
+                       scene_update(state, self._geometry(state.robot_id)), msg)
+        self.transforms += 1
+
+    def finish(self) -> None:
+        """Copy what the log declared but never used: empty channels, metadata."""
+        for cid, channel in self._reader.channels.items():
+            self._copy_channel(cid, channel)
+        for name, data in self._reader.metadata.items():
+            self._writer.add_metadata(name, data)
+
+
+def run_export(log_path: Path, foxglove_out: Path) -> int:
+    """Write ``foxglove_out``: ``log_path`` copied unchanged plus Foxglove 3D messages.
+
+    Raises ``LogError`` when ``log_path`` is missing or not MCAP; a log cut short is
+    exported up to its last complete chunk, with a warning on stderr.
+    """
+    reader = LogReader(log_path)
+    if foxglove_out.resolve() == log_path.resolve():
+        raise LogError(f"{foxglove_out}: the export would overwrite its input; "
+                       "expected a different output path")
+    scenario = _stored_scenario(log_path)
+    if scenario is None:
+        print(f"warning: {log_path} holds no scenario; drawing robots with the default "
+              "geometry", file=sys.stderr)
+    foxglove_out.parent.mkdir(parents=True, exist_ok=True)
+    partial = foxglove_out.with_name(foxglove_out.name + ".part")
+    try:
+        with partial.open("wb") as stream:
+            writer = Writer(stream, compression=CompressionType.ZSTD)
+            writer.start(profile=PROFILE, library="formation export")
+            export = _Export(writer, reader, _geometry_lookup(scenario))
+            for msg in reader.messages():
+                export.copy(msg)
+                export.add_foxglove(msg)
+            export.finish()
+            writer.finish()
+        os.replace(partial, foxglove_out)
+    finally:
+        partial.unlink(missing_ok=True)
+    if reader.truncated:
+        print(f"warning: {log_path} was cut short ({reader.problem}); "
+              f"exported its {export.copied} complete messages", file=sys.stderr)
+    if export.undecodable_states:
+        print(f"warning: {export.undecodable_states} robot states did not decode and have no "
+              "3D messages", file=sys.stderr)
+    print(f"wrote {foxglove_out}: {export.copied} messages on {len(reader.channels)} channels "
+          f"copied, {export.transforms} {FRAME_TRANSFORM} and {export.transforms} "
+          f"{SCENE_UPDATE} added on {', '.join(export.foxglove_topics) or 'no topics'}")
+    return 0

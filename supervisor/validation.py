@@ -1,0 +1,234 @@
+"""Checking operator requests against the fleet before anything is sent.
+
+Pure functions over a snapshot of what the supervisor knows (``FleetView``). A request
+either becomes the formation commands that carry it out, or raises ``RequestRejectedError``
+with a reason an operator can act on; nothing half-applied.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from bus.messages import FormationCommand, SetRequest, ShapeRequest
+from robots.angles import wrap_angle
+from robots.controller import relative_position
+from robots.errors import FormationError
+from supervisor.shapes import shape_slots
+
+__all__ = [
+    "MAX_DURATION_S",
+    "WHEEL_MARGIN",
+    "FleetView",
+    "RequestRejectedError",
+    "RobotView",
+    "plan_request",
+    "required_wheel_speed",
+]
+
+MAX_DURATION_S = 600.0
+"""Longest formation change accepted; anything longer is almost surely a typo."""
+WHEEL_MARGIN = 0.9
+"""Share of the wheel limit a change may plan to use; the rest is for error correction."""
+
+
+class RequestRejectedError(FormationError, ValueError):
+    """A request the supervisor will not carry out; ``str()`` is the reason."""
+
+
+@dataclass(frozen=True)
+class RobotView:
+    """One robot as the supervisor sees it. ``pose`` = ``(x_m, y_m, theta_rad)`` and
+    ``twist`` = ``(v_mps, omega_rad_s)`` from its newest state (None before any);
+    ``reference`` = ``(l_m, phi_rad)`` it is tracking, None for a robot without leader."""
+
+    robot_id: str
+    leader: str | None
+    wheel_radius_m: float
+    lookahead_m: float
+    max_wheel_speed_rad_s: float
+    pose: tuple[float, float, float] | None = None
+    twist: tuple[float, float] | None = None
+    reference: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class FleetView:
+    robots: dict[str, RobotView]
+    min_separation_m: float
+
+    def root_of(self, robot_id: str) -> str:
+        seen = {robot_id}
+        current = robot_id
+        while (lead := self.robots[current].leader) is not None:
+            if lead in seen:
+                break
+            seen.add(lead)
+            current = lead
+        return current
+
+
+def required_wheel_speed(
+    leader_twist: tuple[float, float],
+    start: tuple[float, float],
+    target: tuple[float, float],
+    duration_s: float,
+    wheel_radius_m: float,
+) -> float:
+    """Estimated peak wheel speed (rad/s) a follower needs for a minimum-jerk change.
+
+    The look-ahead point must move with the leader (|v_i| + |w_i| l) plus the blend's
+    own peak rates, 1.875 |delta| / T for l* and l* times that for phi*.
+    """
+    v_i, w_i = leader_twist
+    l0, phi0 = start
+    l1, phi1 = target
+    l_max = max(l0, l1)
+    dphi = abs(float(wrap_angle(phi1 - phi0)))
+    speed = abs(v_i) + abs(w_i) * l_max + 1.875 * (abs(l1 - l0) + l_max * dphi) / duration_s
+    return speed / wheel_radius_m
+
+
+def _shortest_duration(
+    leader_twist: tuple[float, float], start: tuple[float, float], target: tuple[float, float],
+    robot: RobotView,
+) -> float | None:
+    v_i, w_i = leader_twist
+    l_max = max(start[0], target[0])
+    budget = WHEEL_MARGIN * robot.max_wheel_speed_rad_s * robot.wheel_radius_m
+    budget -= abs(v_i) + abs(w_i) * l_max
+    change = abs(target[0] - start[0]) + l_max * abs(float(wrap_angle(target[1] - start[1])))
+    return None if budget <= 0.0 else 1.875 * change / budget
+
+
+def _finite(name: str, value: float | None) -> None:
+    if value is not None and not math.isfinite(value):
+        raise RequestRejectedError(f"{name}: {value!r} is not a finite number")
+
+
+def _check_set(
+    view: FleetView, req: SetRequest, *, check_cycle: bool
+) -> tuple[RobotView, str, tuple[float, float], tuple[float, float]]:
+    """Validate one set request; returns (robot, leader, start (l, phi), target (l, phi))."""
+    if req.robot not in view.robots:
+        raise RequestRejectedError(
+            f"robot {req.robot!r}: no such robot; expected one of {', '.join(sorted(view.robots))}"
+        )
+    robot = view.robots[req.robot]
+    if robot.leader is None:
+        raise RequestRejectedError(
+            f"robot {req.robot!r}: it has no leader (it leads the fleet); only followers take "
+            "formation changes"
+        )
+    _finite("l_m", req.l_m)
+    _finite("phi", req.phi_rad)
+    _finite("duration_s", req.duration_s)
+    if req.l_m is None and req.phi_rad is None and req.leader is None:
+        raise RequestRejectedError("nothing to change: give l_m, phi and/or leader")
+    if not 0.0 < req.duration_s <= MAX_DURATION_S:
+        raise RequestRejectedError(
+            f"duration_s: {req.duration_s:g} s; expected more than 0 and at most "
+            f"{MAX_DURATION_S:g} s"
+        )
+    if req.l_m is not None and req.l_m < view.min_separation_m:
+        raise RequestRejectedError(
+            f"l_m: {req.l_m:g} m is below the fleet's min_separation_m of "
+            f"{view.min_separation_m:g} m"
+        )
+    leader = robot.leader if req.leader is None else req.leader
+    if req.leader is not None:
+        if req.leader not in view.robots:
+            raise RequestRejectedError(f"leader {req.leader!r}: no such robot")
+        if req.leader == req.robot:
+            raise RequestRejectedError(f"leader {req.leader!r}: a robot cannot lead itself")
+        walk: str | None = req.leader if check_cycle else None
+        while walk is not None:
+            if walk == req.robot:
+                raise RequestRejectedError(
+                    f"leader {req.leader!r}: {req.robot!r} would end up leading itself "
+                    "(a cycle of leaders)"
+                )
+            walk = view.robots[walk].leader
+    current = robot.reference
+    start = current
+    if req.leader is not None and req.leader != robot.leader:
+        lead = view.robots[req.leader]
+        if robot.pose is None or lead.pose is None:
+            raise RequestRejectedError(
+                f"leader {req.leader!r}: no state yet from {req.robot!r} or its new leader"
+            )
+        rel = relative_position(np.array(robot.pose), np.array(lead.pose), robot.lookahead_m)
+        start = (float(np.hypot(rel[0], rel[1])), float(np.arctan2(rel[1], rel[0])))
+    if start is None or current is None:
+        raise RequestRejectedError(f"robot {req.robot!r}: no state from it yet; try again shortly")
+    target = (req.l_m if req.l_m is not None else current[0],
+              req.phi_rad if req.phi_rad is not None else current[1])
+    lead_twist = view.robots[leader].twist or (0.0, 0.0)
+    need = required_wheel_speed(lead_twist, start, target, req.duration_s, robot.wheel_radius_m)
+    if need > WHEEL_MARGIN * robot.max_wheel_speed_rad_s:
+        shortest = _shortest_duration(lead_twist, start, target, robot)
+        hint = (f"; a duration_s of at least {math.ceil(shortest * 10) / 10:g} s would do"
+                if shortest is not None else "")
+        raise RequestRejectedError(
+            f"robot {req.robot!r}: the change needs about {need:.0f} rad/s at the wheels, above "
+            f"{WHEEL_MARGIN:.0%} of the {robot.max_wheel_speed_rad_s:g} rad/s limit{hint}"
+        )
+    return robot, leader, start, target
+
+
+def plan_request(
+    view: FleetView,
+    request: SetRequest | ShapeRequest,
+    start_s: float,
+    stamp_ns: int,
+    next_seq: Callable[[str], int],
+) -> list[FormationCommand]:
+    """The commands that carry out ``request`` from sim time ``start_s``, all or nothing.
+
+    ``next_seq(robot_id)`` hands out command sequence numbers; it is called only once
+    the whole request has been validated.
+    """
+    if isinstance(request, SetRequest):
+        checked = [(request, _check_set(view, request, check_cycle=True)[0])]
+    else:
+        # shape_slots builds a tree under the root (each slot follows the root or an
+        # earlier slot), so the new topology has no cycle whatever the old one was.
+        checked = [(s, _check_set(view, s, check_cycle=False)[0])
+                   for s in _shape_sets(view, request)]
+    commands = []
+    for s, robot in checked:
+        change_leader = s.leader is not None and s.leader != robot.leader
+        commands.append(FormationCommand(
+            seq=next_seq(s.robot), stamp_ns=stamp_ns, robot_id=s.robot, start_s=start_s,
+            duration_s=s.duration_s, l_m=s.l_m, phi_rad=s.phi_rad,
+            leader=s.leader if change_leader else None,
+        ))
+    return commands
+
+
+def _shape_sets(view: FleetView, req: ShapeRequest) -> list[SetRequest]:
+    _finite("spacing_m", req.spacing_m)
+    if not req.spacing_m > 0.0:
+        raise RequestRejectedError(f"spacing_m: {req.spacing_m:g} m; expected more than 0")
+    roots = [rid for rid, r in view.robots.items() if r.leader is None]
+    root = req.root if req.root is not None else (roots[0] if roots else None)
+    if root is None or root not in view.robots:
+        raise RequestRejectedError(f"root {req.root!r}: no such robot")
+    if view.robots[root].leader is not None:
+        raise RequestRejectedError(f"root {root!r}: it has a leader; expected a fleet leader")
+    followers = [rid for rid in view.robots if rid != root and view.root_of(rid) == root]
+    if not followers:
+        raise RequestRejectedError(f"root {root!r}: it has no followers to arrange")
+    sets = []
+    for slot in shape_slots(req.shape, req.spacing_m, root, followers):
+        if slot.l_m < view.min_separation_m:
+            raise RequestRejectedError(
+                f"spacing_m: {req.spacing_m:g} m puts {slot.robot_id!r} {slot.l_m:g} m from its "
+                f"leader, below min_separation_m {view.min_separation_m:g} m"
+            )
+        sets.append(SetRequest(robot=slot.robot_id, l_m=slot.l_m, phi_rad=slot.phi_rad,
+                               duration_s=req.duration_s, leader=slot.leader))
+    return sets

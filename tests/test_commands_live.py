@@ -1,0 +1,249 @@
+"""``formation command`` against a live real-time fleet: set, shape, validation, health."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
+
+from bus.keys import replies_key, request_key
+from bus.recording import LogReader
+from bus.session import client_config
+from robots.controller import relative_position
+from robots.reference import Blend
+from supervisor.analysis import load_series
+from supervisor.shapes import shape_slots
+
+CHAIN = """
+name = "{name}"
+duration_s = {duration}
+on_failure = "continue"
+[robot]
+gains = [1.5, 1.5]
+[[robots]]
+id = "leader"
+trajectory = {{ kind = "line", speed_mps = 0.05 }}
+[[robots]]
+id = "f1"
+leader = "leader"
+l_m = 0.3
+phi_deg = 150.0
+[[robots]]
+id = "f2"
+leader = "f1"
+l_m = 0.3
+phi_deg = 180.0
+[[robots]]
+id = "f3"
+leader = "leader"
+l_m = 0.3
+phi_deg = -150.0
+"""
+
+
+def _fleet(write_scenario: Callable[[str, str], Path], name: str, duration: float
+           ) -> tuple[Path, str]:
+    return write_scenario(CHAIN.format(name=name, duration=duration), name), free_endpoint()
+
+
+def _command(endpoint: str, fleet: str, *args: str) -> subprocess.CompletedProcess[str]:
+    return formation("command", *args, "--fleet", fleet, "--connect", endpoint, timeout_s=30)
+
+
+def _finish(run: subprocess.Popen[str], *, interrupt: bool = False) -> str:
+    """Wait for the launcher to end the run, or end it early with Ctrl-C (which finishes
+    the recording as well)."""
+    if interrupt:
+        run.send_signal(signal.SIGINT)
+    out, _ = run.communicate(timeout=120)
+    assert run.returncode == (130 if interrupt else 0), out
+    return out
+
+
+def _sorted(series_time: np.ndarray, *arrays: np.ndarray) -> list[np.ndarray]:
+    order = np.argsort(series_time, kind="stable")
+    return [series_time[order], *(a[order] for a in arrays)]
+
+
+def test_a_live_set_follows_the_blend_from_the_replied_start_with_millimetre_errors(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path]
+) -> None:
+    scenario, endpoint = _fleet(write_scenario, "liveset", 9.0)
+    record = tmp_path / "liveset.mcap"
+    run = start_fleet(scenario, record, endpoint)
+    try:
+        with FleetWatcher(endpoint, "liveset") as watch:
+            watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 1.0)
+            result = _command(endpoint, "liveset", "set", "f1", "--l-m", "0.4", "--phi-deg",
+                              "130", "--duration-s", "3", "--json")
+        assert result.returncode == 0, result.stdout + result.stderr
+        reply = json.loads(result.stdout[: result.stdout.rindex("}") + 1])
+        assert reply["accepted"] is True
+        start_s = reply["start_s"]
+    finally:
+        out = _finish(run)
+    assert "0 lost" in out
+    series = load_series(record).robots["f1"]
+    t, ref, err = _sorted(series.sim_time_s, series.reference, series.position_error_m)
+    blend_l = Blend(0.3, 0.1, start_s, 3.0)
+    blend_phi = Blend(math.radians(150.0), math.radians(-20.0), start_s, 3.0)
+    expected_l = np.array([blend_l.sample(x)[0] for x in t])
+    expected_phi = np.array([blend_phi.sample(x)[0] for x in t])
+    tracking = t >= 0.1  # after the first tick every follower has its leader's state
+    np.testing.assert_allclose(ref[tracking, 0], expected_l[tracking], atol=1e-12)
+    np.testing.assert_allclose(ref[tracking, 1], expected_phi[tracking], atol=1e-12)
+    during = (t >= start_s) & (t <= start_s + 3.0)
+    assert during.sum() >= 140
+    assert err[during].max() < 5e-3
+    # The request, its reply and the command are all in the recording.
+    reader = LogReader(record)
+    topics = [m.topic for m in reader.messages()]
+    assert replies_key("liveset") in topics
+    assert "formation/liveset/robot/f1/command" in topics
+
+
+def test_a_live_shape_brings_every_follower_to_its_slot(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path]
+) -> None:
+    scenario, endpoint = _fleet(write_scenario, "shape", 10.0)
+    record = tmp_path / "shape.mcap"
+    run = start_fleet(scenario, record, endpoint)
+    try:
+        with FleetWatcher(endpoint, "shape") as watch:
+            watch.wait_for(lambda s: s.sim_time_s >= 0.5)
+            result = _command(endpoint, "shape", "shape", "wedge", "--spacing-m", "0.35",
+                              "--duration-s", "3")
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert result.stdout.startswith("accepted")
+    finally:
+        _finish(run)
+    log = load_series(record)
+    final = {rid: s.seq.argmax() for rid, s in log.robots.items()}
+    for slot in shape_slots("wedge", 0.35, "leader", ["f1", "f2", "f3"]):
+        follower, leader = log.robots[slot.robot_id], log.robots[slot.leader]
+        assert follower.leader_id is not None
+        pose_f = follower.pose[final[slot.robot_id]]
+        pose_l = leader.pose[final[slot.leader]]
+        assert follower.sim_time_s[final[slot.robot_id]] == leader.sim_time_s[final[slot.leader]]
+        rel = relative_position(pose_f, pose_l, 0.04)
+        want = slot.l_m * np.array([math.cos(slot.phi_rad), math.sin(slot.phi_rad)])
+        assert np.abs(rel - want).max() < 5e-3, slot
+
+
+BAD_REQUESTS = [
+    (["set", "ghost", "--l-m", "0.4"], "no such robot"),
+    (["set", "leader", "--l-m", "0.4"], "has no leader"),
+    (["set", "f1", "--l-m", "nan"], "finite"),
+    (["set", "f1", "--phi-deg", "inf"], "finite"),
+    (["set", "f1", "--l-m", "0.05"], "min_separation_m"),
+    (["set", "f1", "--l-m", "0.4", "--duration-s", "-2"], "duration_s"),
+    (["set", "f1", "--l-m", "0.4", "--duration-s", "1e9"], "duration_s"),
+    (["set", "f1", "--leader", "f2"], "cycle"),
+    (["set", "f1", "--leader", "nobody"], "no such robot"),
+    (["set", "f1", "--phi-deg", "-60", "--duration-s", "0.2"], "rad/s at the wheels"),
+    (["set", "f1"], "nothing to change"),
+    (["shape", "line", "--spacing-m", "0.01"], "min_separation_m"),
+]
+
+
+def test_every_invalid_request_is_rejected_with_its_reason_and_the_fleet_keeps_formation(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path]
+) -> None:
+    scenario, endpoint = _fleet(write_scenario, "invalid", 60.0)
+    record = tmp_path / "invalid.mcap"
+    run = start_fleet(scenario, record, endpoint)
+    try:
+        with FleetWatcher(endpoint, "invalid") as watch:
+            watch.wait_for(lambda s: s.sim_time_s >= 1.0)
+            for args, reason in BAD_REQUESTS:
+                result = _command(endpoint, "invalid", *args)
+                assert result.returncode == 1, (args, result.stdout, result.stderr)
+                assert result.stdout.startswith("rejected: "), result.stdout
+                assert reason in result.stdout, (args, result.stdout)
+                assert "Traceback" not in result.stderr
+            with zenoh.open(client_config(endpoint)) as session:
+                for payload in (b"\x00\xffgarbage", b'{"request": {"kind": "set", "robot": 7}}',
+                                b'{"request": {"kind": "set", "robot": "f1", "l_m": "far"}}',
+                                b"[]"):
+                    replies = [r.ok for r in session.get(request_key("invalid"),
+                                                         payload=payload, timeout=5.0)]
+                    (answer,) = [json.loads(r.payload.to_bytes()) for r in replies if r]
+                    assert answer["accepted"] is False
+                    assert answer["reason"].startswith("malformed request")
+        usage = _command(endpoint, "invalid", "set", "f1", "--l-m", "abc")
+        assert usage.returncode == 2
+    finally:
+        _finish(run, interrupt=True)
+    log = load_series(record)
+    for rid in ("f1", "f2", "f3"):
+        s = log.robots[rid]
+        t, err, ref = _sorted(s.sim_time_s, s.position_error_m, s.reference)
+        # Started in formation (bar the first tick, before any leader state arrived): the
+        # requests, all sent after 1 s, never disturbed it.
+        assert err[t >= 1.0].max() < 1e-3, rid
+        assert np.ptp(ref[t >= 0.1, 0]) == 0.0  # no reference ever changed
+    replies = [m for m in LogReader(record).messages() if m.topic == replies_key("invalid")]
+    assert len(replies) == len(BAD_REQUESTS) + 4
+
+
+def _pid_of(fragment: str, endpoint: str) -> int:
+    (line,) = [p for p in processes_mentioning(endpoint) if fragment in p and "python" in p]
+    return int(line.split(":", 1)[0])
+
+
+def test_a_killed_leader_sends_its_follower_to_holding_and_a_restart_resumes_tracking(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path]
+) -> None:
+    scenario, endpoint = _fleet(write_scenario, "health", 12.0)
+    record = tmp_path / "health.mcap"
+    run = start_fleet(scenario, record, endpoint)
+    restarted: subprocess.Popen[bytes] | None = None
+    try:
+        with FleetWatcher(endpoint, "health") as watch:
+            watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 2.0)
+            _, last_before = watch.wait_for(lambda s: s.robot_id == "leader")
+            killed_ns = time.time_ns()
+            os.kill(_pid_of("--id leader", endpoint), signal.SIGKILL)
+            i, held = watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "holding",
+                                     timeout_s=5.0)
+            timeout_s = 5 / 50
+            assert (held.stamp_ns - killed_ns) / 1e9 <= timeout_s + 3 / 50
+            # Its own follower sees it stopped and keeps following it.
+            watch.wait_for(lambda s: s.robot_id == "f2" and s.mode == "tracking", after=i)
+            restarted = subprocess.Popen(
+                [sys.executable, "-m", "supervisor.cli", "robot", str(scenario), "--id",
+                 "leader", "--connect", endpoint],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            )
+            j, first = watch.wait_for(lambda s: s.robot_id == "leader" and s.seq > last_before.seq,
+                                      after=i, timeout_s=20.0)
+            watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking", after=j)
+            # The restarted leader carried on from where it was, not from its start pose.
+            last = [s for s in watch.states[:i] if s.robot_id == "leader"][-1]
+            assert abs(first.pose.x_m - last.pose.x_m) < 0.01
+            assert first.seq == last.seq + 1
+    finally:
+        out = _finish(run)
+        if restarted is not None:
+            restarted.wait(timeout=30)
+    assert "robot 'leader' exited with signal SIGKILL" in out
+    f1 = load_series(record).robots["f1"]
+    assert "holding" in f1.modes and f1.modes[-1] == "tracking"
+
+
+@pytest.fixture(autouse=True)
+def _no_leftovers() -> object:
+    yield
+    assert not [p for p in processes_mentioning("supervisor.cli") if "--connect tcp/127.0.0.1" in p
+                and "command" not in p]
