@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
 
 from bus.keys import replies_key, request_key
 from bus.recording import LogReader
 from bus.session import client_config
+from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
 from robots.controller import relative_position
 from robots.reference import Blend
 from supervisor.analysis import load_series
@@ -221,6 +221,9 @@ def test_a_killed_leader_sends_its_follower_to_holding_and_a_restart_resumes_tra
             assert (held.stamp_ns - killed_ns) / 1e9 <= timeout_s + 3 / 50
             # Its own follower sees it stopped and keeps following it.
             watch.wait_for(lambda s: s.robot_id == "f2" and s.mode == "tracking", after=i)
+            status = json.loads(_command(endpoint, "health", "status", "--json").stdout)
+            alive = {r["robot_id"]: r["alive"] for r in status["robots"]}
+            assert alive == {"leader": False, "f1": True, "f2": True, "f3": True}
             restarted = subprocess.Popen(
                 [sys.executable, "-m", "supervisor.cli", "robot", str(scenario), "--id",
                  "leader", "--connect", endpoint],
@@ -229,6 +232,8 @@ def test_a_killed_leader_sends_its_follower_to_holding_and_a_restart_resumes_tra
             j, first = watch.wait_for(lambda s: s.robot_id == "leader" and s.seq > last_before.seq,
                                       after=i, timeout_s=20.0)
             watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking", after=j)
+            status = json.loads(_command(endpoint, "health", "status", "--json").stdout)
+            assert all(r["alive"] for r in status["robots"])
             # The restarted leader carried on from where it was, not from its start pose.
             last = [s for s in watch.states[:i] if s.robot_id == "leader"][-1]
             assert abs(first.pose.x_m - last.pose.x_m) < 0.01

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fleet_helpers import formation, free_endpoint, processes_mentioning
 from mcap.reader import make_reader
 
+from fleet_helpers import formation, free_endpoint, processes_mentioning
 from robots.scenario import load_scenario
 from robots.simulation import simulate
 from supervisor.analysis import load_series

@@ -1,0 +1,101 @@
+"""Each process on its own: waiting for a router that is not up yet, and clean exits."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from bus.keys import alive_key, state_key
+from bus.messages import Pose2D, RobotState, Twist2D, WheelSpeeds
+from bus.session import client_config
+from fleet_helpers import free_endpoint
+
+
+def _spawn(*args: str) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "supervisor.cli", *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def _wait_alive(session: zenoh.Session, key: str, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if any(r.ok is not None for r in session.liveliness().get(key, timeout=1.0)):
+            return
+    raise AssertionError(f"{key} never became alive")
+
+
+def test_a_recorder_started_before_its_router_waits_and_then_records(tmp_path: Path) -> None:
+    endpoint = free_endpoint()
+    out = tmp_path / "early.mcap"
+    recorder = _spawn("record", str(out), "--fleet", "early", "--connect", endpoint)
+    router = None
+    try:
+        assert recorder.poll() is None  # no router yet: it waits instead of failing
+        router = _spawn("router", "--listen", endpoint)
+        with zenoh.open(client_config(endpoint)) as session:
+            _wait_alive(session, alive_key("early", "recorder", "recorder"))
+            state = RobotState(
+                robot_id="r", seq=0, stamp_ns=1, sim_time_s=0.0, mode="leading",
+                pose=Pose2D(x_m=0, y_m=0, theta_rad=0), twist=Twist2D(v_mps=0, omega_rad_s=0),
+                wheels=WheelSpeeds(left_rad_s=0, right_rad_s=0),
+            )
+            session.put(state_key("early", "r"), state.model_dump_json().encode())
+            session.put(state_key("other", "r"), state.model_dump_json().encode())
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(timeout=10) == 0
+    finally:
+        for p in (recorder, router):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    with out.open("rb") as f:
+        messages = [(c.topic, m.data) for _, c, m in make_reader(f).iter_messages()]
+    assert messages == [(state_key("early", "r"), state.model_dump_json().encode())]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["router", "--listen", "{ep}"],
+        ["robot", "--id", "follower", "--connect", "{ep}"],
+        ["supervisor", "--connect", "{ep}"],
+        ["record", "{out}", "--connect", "{ep}"],
+    ],
+    ids=["router", "robot", "supervisor", "recorder"],
+)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_every_process_ends_cleanly_within_a_second_of_sigterm_or_sigint(
+    tmp_path: Path, args: list[str], sig: signal.Signals
+) -> None:
+    endpoint = free_endpoint()
+    router = None if args[0] == "router" else _spawn("router", "--listen", endpoint)
+    out = tmp_path / "r.mcap"
+    proc = _spawn(*[a.format(ep=endpoint, out=out) for a in args])
+    try:
+        with zenoh.open(client_config(endpoint)) as session:
+            if args[0] != "router":
+                role = {"robot": "robot", "supervisor": "supervisor", "record": "recorder"}[args[0]]
+                name = {"robot": "follower", "supervisor": "supervisor",
+                        "record": "recorder"}[args[0]]
+                _wait_alive(session, alive_key("paper", role, name))
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        code = proc.wait(timeout=10)
+        elapsed = time.monotonic() - t0
+    finally:
+        for p in (proc, router):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    assert code == 0, proc.stderr.read() if proc.stderr else ""
+    assert elapsed < 1.0
+    if args[0] == "record":
+        with out.open("rb") as f:
+            assert make_reader(f).get_summary() is not None  # the file was finished
