@@ -151,6 +151,7 @@ class LoggedMessage:
 
     topic: str
     schema_name: str
+    channel_id: int
     log_time_ns: int
     publish_time_ns: int
     sequence: int
@@ -193,7 +194,10 @@ class LogReader:
         """Every complete message, in file order."""
         footer_seen = False
         with self.path.open("rb") as f:
-            records = StreamReader(f, record_size_limit=None).records
+            # CRCs catch chunks damaged in place; no record can be longer than the file.
+            records = StreamReader(
+                f, validate_crcs=True, record_size_limit=max(1, self.path.stat().st_size)
+            ).records
             try:
                 for record in records:
                     if isinstance(record, McapMessage):
@@ -204,6 +208,7 @@ class LogReader:
                         yield LoggedMessage(
                             topic=channel.topic,
                             schema_name=schema.name if schema else "",
+                            channel_id=record.channel_id,
                             log_time_ns=record.log_time,
                             publish_time_ns=record.publish_time,
                             sequence=record.sequence,

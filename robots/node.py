@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from bus.impairment import DelayLine, LinkImpairment
 from bus.keys import alive_key, command_key, resume_key, start_key, state_key, tick_key
 from bus.messages import (
     FormationCommand,
@@ -64,6 +65,8 @@ class _Inbox:
     started: threading.Event = field(default_factory=threading.Event)
     changed: threading.Condition = field(default_factory=threading.Condition)
     rejected: int = 0
+    delayed: DelayLine[RobotState] = field(default_factory=DelayLine)
+    dropped: int = 0
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,9 @@ class RobotNode:
             cfg = scenario.robot_by_id(robot_id)
             self.reference = ReferenceSchedule.constant(cfg.l_m, math.radians(cfg.phi_deg))
         self._switches: list[_LeaderSwitch] = []
+        net = scenario.network
+        self._impairment = LinkImpairment.seeded(net.delay_ms, net.jitter_ms, net.loss,
+                                                 net.seed, robot_id)
         self.seq = 0
         self._publisher = session.declare_publisher(state_key(fleet, robot_id))
         self._subscribers = [
@@ -160,14 +166,26 @@ class RobotNode:
             self._reject("leader state", ValueError(
                 f"state of {state.robot_id!r} on {expected!r}'s key"))
             return
+        now = time.time_ns()
         with self.inbox.changed:
-            current = self.inbox.latest.get(state.robot_id)
-            if current is None or state.sim_time_s >= current.sim_time_s:
-                self.inbox.latest[state.robot_id] = state
-                self.inbox.received_ns[state.robot_id] = time.time_ns()
             if self.inbox.start is not None and self.inbox.start.lockstep:
                 self.inbox.by_seq[(state.robot_id, state.seq)] = state
+            elif self._impairment.active:
+                delay = self._impairment.delay_ns()
+                if delay is None:
+                    self.inbox.dropped += 1
+                else:
+                    self.inbox.delayed.push(now + delay, state)
+                return
+            self._deliver(state, now)
             self.inbox.changed.notify_all()
+
+    def _deliver(self, state: RobotState, received_ns: int) -> None:
+        """Make ``state`` the leader state in use unless a newer one is (lock held)."""
+        current = self.inbox.latest.get(state.robot_id)
+        if current is None or state.sim_time_s >= current.sim_time_s:
+            self.inbox.latest[state.robot_id] = state
+            self.inbox.received_ns[state.robot_id] = received_ns
 
     # -- leaders and references ---------------------------------------------------------------
 
@@ -297,6 +315,8 @@ class RobotNode:
             return None, True
         timeout_ns = round(self.scenario.leader_timeout() * 1e9)
         with self.inbox.changed:
+            for released_ns, state in self.inbox.delayed.pop_due(now_ns):
+                self._deliver(state, released_ns)
             leader = self.inbox.latest.get(self.leader_id)
             received = self.inbox.received_ns.get(self.leader_id, 0)
         return leader, leader is not None and now_ns - received <= timeout_ns

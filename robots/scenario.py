@@ -22,6 +22,7 @@ __all__ = [
     "FigureEightTrajectory",
     "InitialErrorConfig",
     "LineTrajectory",
+    "NetworkConfig",
     "PoseConfig",
     "RobotConfig",
     "RobotDefaults",
@@ -93,6 +94,15 @@ Trajectory = Annotated[
     LineTrajectory | CircleTrajectory | FigureEightTrajectory | WaypointsTrajectory,
     Field(discriminator="kind"),
 ]
+
+
+class NetworkConfig(_Strict):
+    """Impairment applied where each robot receives its leader's state (real-time runs)."""
+
+    delay_ms: Annotated[float, Field(ge=0.0, le=60_000.0, allow_inf_nan=False)] = 0.0
+    jitter_ms: Annotated[float, Field(ge=0.0, le=60_000.0, allow_inf_nan=False)] = 0.0
+    loss: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.0
+    seed: int = 0
 
 
 class RobotDefaults(_Strict):
@@ -176,6 +186,7 @@ class Scenario(_Strict):
     leader_timeout_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] | None = None
     on_failure: Literal["stop", "continue"] = "stop"
     min_separation_m: Positive | None = None
+    network: NetworkConfig = NetworkConfig()
     robot: RobotDefaults = RobotDefaults()
     robots: Annotated[list[RobotConfig], Field(min_length=1)] = Field(
         default_factory=_paper_robots

@@ -7,18 +7,19 @@ from pathlib import Path
 
 from supervisor.analysis import analyze_series, load_series
 from supervisor.progress import Progress
-from supervisor.report import print_follower_table
+from supervisor.report import print_follower_table, print_network_tables
 
 __all__ = ["run_analyze"]
 
 
 def run_analyze(
-    log_path: Path, *, json_out: Path | None = None, plots_dir: Path | None = None
+    log_path: Path, *, json_out: Path | None = None, plots_dir: Path | None = None,
+    against_ideal: bool = False,
 ) -> int:
     bar = Progress(f"reading {log_path}", unit=" msgs")
     log = load_series(log_path, progress=lambda n: bar.update(n, n))
     bar.close()
-    report = analyze_series(log_path, log)
+    report = analyze_series(log_path, log, ideal=against_ideal)
     if log.truncated:
         print(f"warning: {log_path} was cut short ({log.problem}); "
               f"analysing the {log.message_count} complete messages", file=sys.stderr)
@@ -28,6 +29,10 @@ def run_analyze(
     name = report.scenario_name or "unknown scenario"
     print(f"{log_path}: {name}, {report.messages} messages, {len(log.robots)} robots")
     print_follower_table(report.followers, sys.stdout)
+    print_network_tables(report.topics, report.followers, sys.stdout)
+    if against_ideal and log.scenario is None:
+        print("warning: no scenario stored in the log; cannot compare with the ideal run",
+              file=sys.stderr)
     if json_out is not None:
         text = report.model_dump_json(indent=2)
         if str(json_out) == "-":
@@ -36,8 +41,8 @@ def run_analyze(
             json_out.parent.mkdir(parents=True, exist_ok=True)
             json_out.write_text(text + "\n", encoding="utf-8")
     if plots_dir is not None:
-        from supervisor.plots import write_paper_figures
+        from supervisor.plots import write_network_figures, write_paper_figures
 
-        for p in write_paper_figures(log, plots_dir):
+        for p in write_paper_figures(log, plots_dir) + write_network_figures(log, plots_dir):
             print(f"wrote {p}")
     return 0

@@ -39,13 +39,34 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from supervisor.analyze_cmd import run_analyze
 
-    return run_analyze(args.log, json_out=args.json, plots_dir=args.plots)
+    return run_analyze(args.log, json_out=args.json, plots_dir=args.plots,
+                       against_ideal=args.against_ideal)
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from supervisor.export_cmd import run_export
 
     return run_export(args.log, args.foxglove)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from supervisor.replay_cmd import run_replay
+
+    return run_replay(args.log, rate=args.rate, loop=args.loop, topics=args.topics or [],
+                      start_offset_s=args.start_offset_s, fleet=args.fleet,
+                      connect=args.connect, zenoh_config=args.zenoh_config)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from supervisor.info_cmd import run_info
+
+    return run_info(args.log, as_json=args.json, full_scan=args.scan)
+
+
+def _cmd_repair(args: argparse.Namespace) -> int:
+    from supervisor.repair_cmd import run_repair
+
+    return run_repair(args.log, args.out)
 
 
 def _fleet_of(args: argparse.Namespace, scenario_name: str) -> str:
@@ -143,7 +164,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log", type=Path, help="MCAP recording")
     p.add_argument("--json", type=Path, help="also write the report as JSON here ('-' = stdout)")
     p.add_argument("--plots", type=Path, help="write the paper's figures as PNGs into this folder")
+    p.add_argument("--against-ideal", action="store_true",
+                   help="re-simulate the stored scenario and report the difference")
     p.set_defaults(func=_cmd_analyze)
+
+    p = sub.add_parser("info", help="what a recording holds and whether it is whole")
+    p.add_argument("log", type=Path, help="MCAP recording")
+    p.add_argument("--json", action="store_true", help="print the report as JSON (for scripts)")
+    p.add_argument("--scan", action="store_true",
+                   help="read every chunk even when the file has a summary")
+    p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("repair", help="write a valid MCAP file of what can be read of a "
+                                      "truncated or corrupt recording")
+    p.add_argument("log", type=Path, help="MCAP recording to read")
+    p.add_argument("out", type=Path, metavar="OUT.mcap", help="repaired recording to write")
+    p.set_defaults(func=_cmd_repair)
 
     p = sub.add_parser("export", help="a copy of a recording with Foxglove 3D messages added")
     p.add_argument("log", type=Path, help="MCAP recording")
@@ -215,6 +251,19 @@ def build_parser() -> argparse.ArgumentParser:
         a.add_argument("--fleet", default="paper", help="fleet name (default: paper)")
         network(a)
     p.set_defaults(func=_cmd_command)
+
+    p = sub.add_parser("replay", help="republish a recording on zenoh, at any speed")
+    p.add_argument("log", type=Path, help="MCAP recording")
+    p.add_argument("--rate", type=_any_float, default=1.0,
+                   help="speed factor: 2 = twice as fast, 0 = as fast as possible")
+    p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
+    p.add_argument("--topics", nargs="+", metavar="PATTERN",
+                   help="only keys matching these key expressions (e.g. 'formation/*/robot/**')")
+    p.add_argument("--start-offset-s", type=_any_float, default=0.0,
+                   help="skip this many seconds from the start of the recording")
+    p.add_argument("--fleet", help="publish under this fleet name instead of the recorded one")
+    network(p)
+    p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("record", help="record a fleet's traffic to MCAP")
     p.add_argument("out", type=Path, metavar="OUT.mcap")

@@ -1,0 +1,86 @@
+"""The cost of sampling and the network: a recorded run against the ideal system.
+
+Re-simulates the scenario stored in the log (continuous, the paper's Theorem 1) with the
+formation changes the log actually carried, and compares the recorded errors with the
+ideal ones at the same sim times.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import BaseModel
+
+from bus.messages import FormationCommand
+from robots.scenario import CommandConfig, Scenario
+from robots.simulation import Trace, simulate
+from supervisor.log_series import LoadedLog
+
+__all__ = ["IdealComparison", "against_ideal", "ideal_scenario"]
+
+
+class IdealComparison(BaseModel):
+    """Difference |e_recorded - e_ideal| of the (e^x, e^y) errors at each recorded state."""
+
+    states: int
+    rms_difference_m: float
+    max_difference_m: float
+    ideal_final_error_m: float
+    note: str | None = None
+
+
+def ideal_scenario(
+    scenario: Scenario, commands: list[FormationCommand]
+) -> tuple[Scenario, str | None]:
+    """The stored scenario with the formation changes the log carried (scheduled or live).
+
+    Leader changes cannot be expressed in a scenario; they are left out and noted.
+    """
+    if not commands:
+        return scenario, None
+    configs = []
+    skipped = 0
+    for c in sorted(commands, key=lambda c: c.start_s):
+        if c.leader is not None:
+            skipped += 1
+            continue
+        if c.l_m is None and c.phi_rad is None:
+            continue
+        configs.append(CommandConfig(
+            at_s=max(0.0, c.start_s), robot=c.robot_id, l_m=c.l_m,
+            phi_deg=None if c.phi_rad is None else math.degrees(c.phi_rad),
+            duration_s=c.duration_s,
+        ))
+    note = f"{skipped} leader change(s) not modelled in the ideal run" if skipped else None
+    return scenario.model_copy(update={"commands": configs}), note
+
+
+def against_ideal(log: LoadedLog) -> tuple[dict[str, IdealComparison], Trace] | None:
+    """Per follower comparison with the ideal run; None if the log holds no scenario."""
+    if log.scenario is None or not log.robots:
+        return None
+    scenario, note = ideal_scenario(log.scenario, log.commands)
+    end_s = max(float(s.sim_time_s.max()) for s in log.robots.values() if s.sim_time_s.size)
+    trace = simulate(scenario, duration_s=max(end_s, scenario.tick_s()))
+    rate = scenario.control_rate_hz
+    out = {}
+    for i, rid in enumerate(trace.robot_ids):
+        series = log.robots.get(rid)
+        if trace.leader_ids[i] is None or series is None:
+            continue
+        mask = ~np.isnan(series.error[:, 0])
+        k = np.clip(np.rint(series.sim_time_s[mask] * rate).astype(np.int64), 0,
+                    len(trace.time_s) - 1)
+        diff = np.hypot(series.error[mask, 0] - trace.error[k, i, 0],
+                        series.error[mask, 1] - trace.error[k, i, 1])
+        if diff.size == 0:
+            continue
+        out[rid] = IdealComparison(
+            states=int(diff.size),
+            rms_difference_m=float(np.sqrt(np.mean(diff**2))),
+            max_difference_m=float(diff.max()),
+            ideal_final_error_m=float(np.hypot(*trace.error[-1, i, :2])),
+            note=note,
+        )
+    return out, trace

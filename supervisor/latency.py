@@ -1,0 +1,108 @@
+"""What the network cost, from a recording: per-topic rate, loss and latency, and the age
+of the leader state each follower's control step used.
+
+All reductions are vectorised over numpy arrays of the raw MCAP fields, so a log of a
+million messages takes no longer to reduce than to read.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel
+
+from supervisor.log_series import RobotSeries, TopicSeries
+
+__all__ = ["AgeBin", "AgeReport", "TopicReport", "age_report", "topic_report"]
+
+
+class TopicReport(BaseModel):
+    """One channel: ``lost`` counts the gaps in ``sequence``; latency is
+    ``log_time - publish_time`` (receipt at the recorder minus the sender's stamp)."""
+
+    topic: str
+    schema_name: str
+    count: int
+    rate_hz: float | None
+    lost: int
+    latency_ms_p50: float
+    latency_ms_p90: float
+    latency_ms_p99: float
+    latency_ms_max: float
+
+
+class AgeBin(BaseModel):
+    age_ms_min: float
+    age_ms_max: float
+    states: int
+    mean_error_m: float
+
+
+class AgeReport(BaseModel):
+    """Age of the leader state used at each control step: own stamp minus the stamp of
+    the leader state it names; and the position error against that age."""
+
+    states: int
+    age_ms_p50: float
+    age_ms_p99: float
+    age_ms_max: float
+    error_slope_m_per_s: float | None
+    """Least-squares slope of position error against age (m of error per s of age)."""
+    bins: list[AgeBin]
+
+
+def _lost(sequence: NDArray[np.int64]) -> int:
+    if sequence.size == 0:
+        return 0
+    unique = np.unique(sequence)
+    return int(unique[-1] - unique[0] + 1 - unique.size)
+
+
+def topic_report(series: TopicSeries) -> TopicReport:
+    latency_ms = (series.log_time_ns - series.publish_time_ns).astype(np.float64) / 1e6
+    times = series.log_time_ns
+    span_ns = int(times.max() - times.min()) if times.size else 0
+    p50, p90, p99 = np.percentile(latency_ms, [50, 90, 99]) if latency_ms.size else (0, 0, 0)
+    return TopicReport(
+        topic=series.topic,
+        schema_name=series.schema_name,
+        count=int(series.log_time_ns.size),
+        rate_hz=None if span_ns <= 0 else (series.log_time_ns.size - 1) / (span_ns / 1e9),
+        lost=_lost(series.sequence),
+        latency_ms_p50=float(p50),
+        latency_ms_p90=float(p90),
+        latency_ms_p99=float(p99),
+        latency_ms_max=float(latency_ms.max()) if latency_ms.size else 0.0,
+    )
+
+
+def leader_age_ms(series: RobotSeries) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Age (ms) of the leader state each state used, and the mask of states that had one."""
+    used = series.leader_stamp_ns >= 0
+    age = (series.stamp_ns - series.leader_stamp_ns).astype(np.float64) / 1e6
+    return age, used
+
+
+def age_report(series: RobotSeries, bins: int = 5) -> AgeReport | None:
+    """The age figures of one follower, or None if it never used a leader state."""
+    age, used = leader_age_ms(series)
+    tracking = used & np.array([m == "tracking" for m in series.modes], dtype=bool)
+    if not tracking.any():
+        return None
+    a = age[tracking]
+    err = series.position_error_m[tracking]
+    slope = None
+    if a.size >= 3 and np.ptp(a) > 0:
+        slope = float(np.polyfit(a / 1e3, err, 1)[0])
+    edges = np.unique(np.percentile(a, np.linspace(0, 100, bins + 1)))
+    out = []
+    for lo, hi in itertools.pairwise(edges):
+        sel = (a >= lo) & ((a <= hi) if hi == edges[-1] else (a < hi))
+        if sel.any():
+            out.append(AgeBin(age_ms_min=float(lo), age_ms_max=float(hi), states=int(sel.sum()),
+                              mean_error_m=float(err[sel].mean())))
+    p50, p99 = np.percentile(a, [50, 99])
+    return AgeReport(states=int(a.size), age_ms_p50=float(p50), age_ms_p99=float(p99),
+                     age_ms_max=float(a.max()), error_slope_m_per_s=slope, bins=out)

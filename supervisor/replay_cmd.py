@@ -1,0 +1,77 @@
+"""``formation replay``: republish a recording on a live zenoh network at any speed."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from bus.recording import LogReader
+from bus.replay import ReplayPlan, replay
+from bus.session import ShutdownFlag, client_config, open_session
+from supervisor.progress import Progress
+
+__all__ = ["run_replay"]
+
+
+def run_replay(
+    log_path: Path, *, rate: float, loop: bool, topics: Sequence[str], start_offset_s: float,
+    fleet: str | None, connect: str, zenoh_config: Path | None = None,
+) -> int:
+    reader = LogReader(log_path)
+    messages = list(reader.messages())
+    if reader.truncated:
+        print(f"warning: {log_path} was cut short ({reader.problem}); replaying its "
+              f"{len(messages)} complete messages", file=sys.stderr)
+    plan = ReplayPlan.build(messages, rate=rate, topics=topics, start_offset_s=start_offset_s,
+                            fleet=fleet)
+    if not plan.messages:
+        print(f"{log_path}: no message matches; nothing to replay", file=sys.stderr)
+        return 1
+    span_s = (plan.messages[-1].log_time_ns - plan.messages[0].log_time_ns) / 1e9
+    pace = "as fast as possible" if rate == 0 else f"at {rate:g}x ({span_s / rate:.2f} s)"
+    where = f" onto fleet {fleet!r}" if fleet else ""
+    print(f"replaying {len(plan.messages)} messages spanning {span_s:.2f} s {pace}{where} "
+          f"via {connect}")
+    shutdown = ShutdownFlag()
+    publishers: dict[str, zenoh.Publisher] = {}
+    all_late: list[int] = []
+    rounds = 0
+    with open_session(client_config(connect, extra_config=zenoh_config)) as session:
+
+        def publish(key: str, data: bytes) -> None:
+            pub = publishers.get(key)
+            if pub is None:
+                pub = session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE,
+                )
+                publishers[key] = pub
+            pub.put(data)
+
+        try:
+            while True:
+                bar = Progress(f"replay{f' #{rounds + 1}' if loop else ''}", unit=" msgs",
+                               delay_s=0.5, interval_s=2.0)
+                late = replay(plan, publish, clock_ns=time.monotonic_ns,
+                              sleep_s=shutdown.wait, progress=bar.update)
+                bar.close()
+                all_late += late
+                rounds += 1
+                if not loop or shutdown.requested:
+                    break
+        finally:
+            for pub in publishers.values():
+                pub.undeclare()
+    sent = len(all_late)
+    print(f"sent {sent} messages in {rounds} pass{'es' if rounds != 1 else ''}"
+          f"{' (interrupted)' if shutdown.requested else ''}")
+    if rate > 0 and all_late:
+        ms = np.asarray(all_late, dtype=np.float64) / 1e6
+        print(f"lateness against the schedule: p50 {np.percentile(ms, 50):.3f} ms, "
+              f"p99 {np.percentile(ms, 99):.3f} ms, max {ms.max():.3f} ms")
+    return 130 if shutdown.requested else 0
