@@ -113,7 +113,7 @@ def run_recorder(
     """Record until SIGINT/SIGTERM, then finish the file; returns an exit code."""
     shutdown = ShutdownFlag()
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open_session(client_config(connect, extra_config=zenoh_config)) as session:
+    with open_session(client_config(connect, extra_config=zenoh_config), shutdown) as session:
         recorder = Recorder(path, fleet, session, flush_interval_s=flush_interval_s)
         log.info("recording formation/%s/** to %s", fleet, path)
         try:

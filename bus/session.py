@@ -24,6 +24,8 @@ from robots.errors import FormationError
 __all__ = [
     "DEFAULT_ENDPOINT",
     "DEFAULT_LEASE_MS",
+    "SessionError",
+    "ShutdownBeforeOpenError",
     "ShutdownFlag",
     "client_config",
     "open_session",
@@ -88,11 +90,48 @@ def client_config(
     return config
 
 
+class ShutdownBeforeOpenError(FormationError, InterruptedError):
+    """SIGINT/SIGTERM arrived while the session was still waiting for its router."""
+
+
+def _open_interruptibly(config: zenoh.Config, shutdown: ShutdownFlag) -> zenoh.Session:
+    # zenoh.open blocks in native code while a client waits for its router, where no
+    # Python signal handler can run; open in a helper thread and keep watching the flag.
+    result: dict[str, Any] = {}
+
+    def opener() -> None:
+        try:
+            result["session"] = zenoh.open(config)
+        except Exception as exc:  # handed to the caller below
+            result["error"] = exc
+
+    thread = threading.Thread(target=opener, name="zenoh-open", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        if shutdown.wait(0.05):
+            raise ShutdownBeforeOpenError(
+                f"{shutdown.signal_name} while waiting for the router; nothing was started"
+            )
+    if "error" in result:
+        raise result["error"]
+    session: zenoh.Session = result["session"]
+    return session
+
+
 @contextmanager
-def open_session(config: zenoh.Config) -> Iterator[zenoh.Session]:
-    """Open a session and always close it, so no callback thread outlives the process."""
+def open_session(
+    config: zenoh.Config, shutdown: ShutdownFlag | None = None
+) -> Iterator[zenoh.Session]:
+    """Open a session and always close it, so no callback thread outlives the process.
+
+    With ``shutdown``, a SIGINT/SIGTERM while waiting for the router raises
+    ``ShutdownBeforeOpenError`` instead of waiting on.
+    """
     try:
-        session = zenoh.open(config)
+        session = zenoh.open(config) if shutdown is None else _open_interruptibly(
+            config, shutdown)
+    except ShutdownBeforeOpenError:
+        raise
     except Exception as exc:
         raise SessionError(f"cannot open zenoh session: {exc}") from None
     try:

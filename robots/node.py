@@ -107,7 +107,7 @@ class RobotNode:
         self._impairment = LinkImpairment.seeded(net.delay_ms, net.jitter_ms, net.loss,
                                                  net.seed, robot_id)
         self.seq = 0
-        self._publisher = session.declare_publisher(state_key(fleet, robot_id))
+        self._publisher: zenoh.Publisher | None = None
         self._subscribers = [
             session.declare_subscriber(start_key(fleet), self._on_start),
             session.declare_subscriber(tick_key(fleet), self._on_tick),
@@ -256,6 +256,7 @@ class RobotNode:
         )
         state = make_state(self.spec.robot_id, self.seq, time.time_ns(), t_s, self.pose,
                            decision, self.inbox.rejected)
+        assert self._publisher is not None, "run() declares the publisher"
         self._publisher.put(state.model_dump_json().encode())
         self.seq += 1
         return decision.v_mps, decision.omega_rad_s
@@ -306,6 +307,14 @@ class RobotNode:
         if start is None:
             return 0
         ticks = max(1, int(np.floor(start.duration_s * self.scenario.control_rate_hz + 1e-9)))
+        # Lockstep states are the clock's answers and must never be dropped; a real-time
+        # robot must never stall on a slow consumer, so it drops instead (after zenoh's
+        # short wait) and the recording shows the gap.
+        congestion = (zenoh.CongestionControl.BLOCK if start.lockstep
+                      else zenoh.CongestionControl.DROP)
+        self._publisher = self.session.declare_publisher(
+            state_key(self.fleet, self.spec.robot_id), congestion_control=congestion
+        )
         if start.lockstep:
             return self._run_lockstep(ticks)
         return self._run_realtime(start, ticks)
@@ -389,7 +398,8 @@ class RobotNode:
             sub.undeclare()
         for sub in self._leader_subs.values():
             sub.undeclare()
-        self._publisher.undeclare()
+        if self._publisher is not None:
+            self._publisher.undeclare()
 
 
 def run_robot(
@@ -398,7 +408,7 @@ def run_robot(
 ) -> int:
     """Run robot ``robot_id`` until the run ends or SIGINT/SIGTERM; returns an exit code."""
     shutdown = ShutdownFlag()
-    with open_session(client_config(connect, extra_config=zenoh_config)) as session:
+    with open_session(client_config(connect, extra_config=zenoh_config), shutdown) as session:
         node = RobotNode(scenario, robot_id, session, fleet, shutdown)
         try:
             return node.run()

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
-from bus.session import DEFAULT_ENDPOINT
+from bus.session import DEFAULT_ENDPOINT, ShutdownBeforeOpenError
 from robots.errors import FormationError, ScenarioError
 
 __all__ = ["main"]
@@ -288,6 +289,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         _configure_logging(args.verb)
     try:
         code: int = args.func(args)
+    except ShutdownBeforeOpenError as exc:
+        print(f"formation {args.verb}: {exc}", file=sys.stderr)
+        sys.stderr.flush()
+        sys.stdout.flush()
+        # The opener thread is still inside zenoh.open; end without waiting for it.
+        os._exit(EXIT_OK)
     except FormationError as exc:
         print(f"formation {args.verb}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

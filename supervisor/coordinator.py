@@ -159,6 +159,11 @@ class Supervisor:
             self.view.received_ns[state.robot_id] = time.time_ns()
             self.view.changed.notify_all()
 
+    def _put(self, key: str, payload: bytes) -> None:
+        """Everything the supervisor says matters and is rare (or, in lockstep, is the
+        clock): block rather than drop when a queue is full."""
+        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
     def _on_start_query(self, query: zenoh.Query) -> None:
         if self.start is not None:
             query.reply(start_key(self.fleet), self.start.model_dump_json().encode())
@@ -197,7 +202,7 @@ class Supervisor:
         """Publish accepted commands and remember them (for status, resume and validation);
         the caller holds the view's lock."""
         for cmd in commands:
-            self.session.put(command_key(self.fleet, cmd.robot_id), cmd.model_dump_json().encode())
+            self._put(command_key(self.fleet, cmd.robot_id), cmd.model_dump_json().encode())
             self.view.history.setdefault(cmd.robot_id, []).append(cmd)
             if cmd.leader is not None:
                 self.view.leaders[cmd.robot_id] = cmd.leader
@@ -222,7 +227,7 @@ class Supervisor:
             else:
                 reply = self._answer(envelope, now_ns)
             data = reply.model_dump_json().encode()
-            self.session.put(replies_key(self.fleet), data)
+            self._put(replies_key(self.fleet), data)
         query.reply(request_key(self.fleet), data)
         log.info("request %s: %s", "accepted" if reply.accepted else "rejected",
                  reply.reason or reply.start_s)
@@ -315,7 +320,7 @@ class Supervisor:
 
     def begin(self) -> StartMessage:
         """Publish the scenario and the common start instant."""
-        self.session.put(
+        self._put(
             scenario_key(self.fleet),
             ScenarioMessage(seq=0, stamp_ns=time.time_ns(), fleet=self.fleet,
                             scenario=self.scenario).model_dump_json().encode(),
@@ -324,7 +329,7 @@ class Supervisor:
         delay = 0 if self.lockstep else round(START_DELAY_S * 1e9)
         self.start = StartMessage(seq=0, stamp_ns=now, start_ns=now + delay,
                                   lockstep=self.lockstep, duration_s=self.duration_s)
-        self.session.put(start_key(self.fleet), self.start.model_dump_json().encode())
+        self._put(start_key(self.fleet), self.start.model_dump_json().encode())
         return self.start
 
     def run_realtime(self) -> int:
@@ -357,7 +362,7 @@ class Supervisor:
         for k in range(self.ticks + 1):
             self._tick = k
             self._send_due_commands(k * tick_s)
-            self.session.put(
+            self._put(
                 tick_key(self.fleet),
                 TickMessage(seq=k, stamp_ns=time.time_ns(), tick=k).model_dump_json().encode(),
             )
@@ -394,7 +399,7 @@ def run_supervisor(
 ) -> int:
     """Wait for the fleet, start it, run it to the end; returns an exit code."""
     shutdown = ShutdownFlag()
-    with open_session(client_config(connect, extra_config=zenoh_config)) as session:
+    with open_session(client_config(connect, extra_config=zenoh_config), shutdown) as session:
         sup = Supervisor(scenario, session, fleet, shutdown, lockstep=lockstep,
                          duration_s=duration_s, wait_for_recorder=wait_for_recorder)
         try:

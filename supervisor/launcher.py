@@ -249,7 +249,8 @@ def run_fleet(opts: LaunchOptions) -> int:
     interrupted = False
     tty = out.isatty() and not opts.quiet
     try:
-        with open_session(client_config(opts.listen, extra_config=opts.zenoh_config)) as session:
+        with open_session(client_config(opts.listen, extra_config=opts.zenoh_config),
+                          shutdown) as session:
             watch = _Watch(session, scenario.name)
             expected = len(scenario.robots) + 2  # robots, recorder, supervisor
             all_alive_at: float | None = None

@@ -41,7 +41,7 @@ def run_replay(
     publishers: dict[str, zenoh.Publisher] = {}
     all_late: list[int] = []
     rounds = 0
-    with open_session(client_config(connect, extra_config=zenoh_config)) as session:
+    with open_session(client_config(connect, extra_config=zenoh_config), shutdown) as session:
 
         def publish(key: str, data: bytes) -> None:
             pub = publishers.get(key)

@@ -11,7 +11,14 @@ from pathlib import Path
 
 from bus.messages import RobotState
 
-__all__ = ["FleetWatcher", "formation", "free_endpoint", "processes_mentioning", "start_fleet"]
+__all__ = [
+    "FleetWatcher",
+    "formation",
+    "free_endpoint",
+    "processes_mentioning",
+    "start_fleet",
+    "wait_alive",
+]
 
 
 def free_endpoint() -> str:
@@ -39,6 +46,19 @@ def start_fleet(scenario: Path, record: Path, endpoint: str, *extra: str
          "--listen", endpoint, "--quiet", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
+
+
+def wait_alive(session: object, key: str, timeout_s: float = 30.0) -> None:
+    """Wait (bounded by ``timeout_s``) until a liveliness token matching ``key`` exists."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        replies = session.liveliness().get(key, timeout=1.0)  # type: ignore[attr-defined]
+        if any(r.ok is not None for r in replies):
+            return
+        time.sleep(0.05)  # between polls of a bounded wait, not a synchronisation
+    raise AssertionError(f"{key} never became alive within {timeout_s} s")
 
 
 def processes_mentioning(text: str) -> list[str]:

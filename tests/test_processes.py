@@ -15,20 +15,12 @@ from mcap.reader import make_reader
 from bus.keys import alive_key, state_key
 from bus.messages import Pose2D, RobotState, Twist2D, WheelSpeeds
 from bus.session import client_config
-from fleet_helpers import free_endpoint
+from fleet_helpers import free_endpoint, wait_alive
 
 
 def _spawn(*args: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, "-m", "supervisor.cli", *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-
-
-def _wait_alive(session: zenoh.Session, key: str, timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if any(r.ok is not None for r in session.liveliness().get(key, timeout=1.0)):
-            return
-    raise AssertionError(f"{key} never became alive")
 
 
 def test_a_recorder_started_before_its_router_waits_and_then_records(tmp_path: Path) -> None:
@@ -40,7 +32,7 @@ def test_a_recorder_started_before_its_router_waits_and_then_records(tmp_path: P
         assert recorder.poll() is None  # no router yet: it waits instead of failing
         router = _spawn("router", "--listen", endpoint)
         with zenoh.open(client_config(endpoint)) as session:
-            _wait_alive(session, alive_key("early", "recorder", "recorder"))
+            wait_alive(session, alive_key("early", "recorder", "recorder"))
             state = RobotState(
                 robot_id="r", seq=0, stamp_ns=1, sim_time_s=0.0, mode="leading",
                 pose=Pose2D(x_m=0, y_m=0, theta_rad=0), twist=Twist2D(v_mps=0, omega_rad_s=0),
@@ -84,7 +76,7 @@ def test_every_process_ends_cleanly_within_a_second_of_sigterm_or_sigint(
                 role = {"robot": "robot", "supervisor": "supervisor", "record": "recorder"}[args[0]]
                 name = {"robot": "follower", "supervisor": "supervisor",
                         "record": "recorder"}[args[0]]
-                _wait_alive(session, alive_key("paper", role, name))
+                wait_alive(session, alive_key("paper", role, name))
         t0 = time.monotonic()
         proc.send_signal(sig)
         code = proc.wait(timeout=10)
@@ -99,3 +91,42 @@ def test_every_process_ends_cleanly_within_a_second_of_sigterm_or_sigint(
     if args[0] == "record":
         with out.open("rb") as f:
             assert make_reader(f).get_summary() is not None  # the file was finished
+
+
+@pytest.mark.parametrize("verb", ["record", "robot", "supervisor"])
+def test_a_process_still_waiting_for_its_router_ends_at_once_on_sigterm(
+    tmp_path: Path, verb: str
+) -> None:
+    args = {"record": ["record", str(tmp_path / "x.mcap")], "robot": ["robot", "--id", "leader"],
+            "supervisor": ["supervisor"]}[verb]
+    # Nothing listens on this endpoint; the process waits for a router that never comes.
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "supervisor.cli", *args, "--connect", free_endpoint()],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        tasks = Path(f"/proc/{proc.pid}/task")
+        deadline = time.monotonic() + 30
+        # Wait until it is inside the wait (its opener thread exists), bounded.
+        while time.monotonic() < deadline and proc.poll() is None:
+            names = []
+            for t in tasks.iterdir() if tasks.exists() else []:
+                try:
+                    names.append((t / "comm").read_text().strip())
+                except OSError:
+                    continue
+            if "zenoh-open" in names:
+                break
+            time.sleep(0.02)  # polling inside a bounded wait, not a synchronisation
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=10)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert code == 0
+    assert elapsed < 1.0
+    assert proc.stderr is not None
+    assert "while waiting for the router" in proc.stderr.read()
