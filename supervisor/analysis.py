@@ -81,7 +81,7 @@ def analyze_series(
             continue
         order = np.argsort(series.sim_time_s[mask], kind="stable")
         t = series.sim_time_s[mask][order]
-        err = series.position_error_m[mask][order]
+        err = series.true_position_error_m[mask][order]
         followers.append(
             FollowerReport(
                 robot_id=rid,

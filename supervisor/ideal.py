@@ -69,11 +69,13 @@ def against_ideal(log: LoadedLog) -> tuple[dict[str, IdealComparison], Trace] | 
         series = log.robots.get(rid)
         if trace.leader_ids[i] is None or series is None:
             continue
-        mask = ~np.isnan(series.error[:, 0])
+        # The true errors (against the leader's recorded pose), not the controller's view.
+        errors = np.where(np.isnan(series.true_error), series.error, series.true_error)
+        mask = ~np.isnan(errors[:, 0])
         k = np.clip(np.rint(series.sim_time_s[mask] * rate).astype(np.int64), 0,
                     len(trace.time_s) - 1)
-        diff = np.hypot(series.error[mask, 0] - trace.error[k, i, 0],
-                        series.error[mask, 1] - trace.error[k, i, 1])
+        diff = np.hypot(errors[mask, 0] - trace.error[k, i, 0],
+                        errors[mask, 1] - trace.error[k, i, 1])
         if diff.size == 0:
             continue
         out[rid] = IdealComparison(

@@ -92,7 +92,7 @@ def age_report(series: RobotSeries, bins: int = 5) -> AgeReport | None:
     if not tracking.any():
         return None
     a = age[tracking]
-    err = series.position_error_m[tracking]
+    err = series.true_position_error_m[tracking]
     slope = None
     if a.size >= 3 and np.ptp(a) > 0:
         slope = float(np.polyfit(a / 1e3, err, 1)[0])

@@ -19,7 +19,9 @@ from numpy.typing import NDArray
 from bus.keys import parse_key
 from bus.messages import FormationCommand, StartMessage
 from bus.recording import LogReader
+from robots.controller import formation_error
 from robots.errors import FormationError
+from robots.reference import ReferenceSample
 from robots.scenario import Scenario
 
 __all__ = ["LoadedLog", "RobotSeries", "TopicSeries", "load_series"]
@@ -51,10 +53,25 @@ class RobotSeries:
         default_factory=lambda: np.empty(0, dtype=np.int64)
     )
     modes: list[str] = field(default_factory=list)
+    leaders: list[str] = field(default_factory=list)
+    """Per state, the id of the leader it followed ("" for none)."""
+    true_error: Array = field(default_factory=lambda: np.empty((0, 3)))
+    """``(n, 3)`` errors against the leader's *recorded* pose at the same tick (not the
+    pose the controller believed, which may be stale or predicted); NaN where unknown."""
 
     @property
     def position_error_m(self) -> Array:
+        """|(e^x, e^y)| as the controller computed it."""
         return np.hypot(self.error[:, 0], self.error[:, 1])
+
+    @property
+    def true_position_error_m(self) -> Array:
+        """|(e^x, e^y)| against the leader's recorded pose at the same tick, where known,
+        else the controller's own figure."""
+        if self.true_error.shape != self.error.shape:
+            return self.position_error_m
+        true = np.hypot(self.true_error[:, 0], self.true_error[:, 1])
+        return np.where(np.isnan(true), self.position_error_m, true)
 
 
 @dataclass
@@ -143,6 +160,7 @@ def load_series(
                 -1 if lead is None else int(lead["seq"]),
                 -1 if lead is None else int(lead["stamp_ns"]),
                 str(d["mode"]),
+                "" if lead is None else str(lead["id"]),
             )
         except (ValueError, KeyError, TypeError):
             invalid += 1
@@ -169,13 +187,16 @@ def load_series(
             leader_seq=np.asarray(cols["leader_seq"], dtype=np.int64),
             leader_stamp_ns=np.asarray(cols["leader_stamp_ns"], dtype=np.int64),
             modes=[str(m) for m in cols["mode"]],
+            leaders=[str(m) for m in cols["leader"]],
         )
+    stored = reader.scenario()
+    if stored is not None:
+        _add_true_errors(robots, stored[1])
     topics = {
         topic: TopicSeries(topic, schema, np.asarray(c[0], dtype=np.int64),
                            np.asarray(c[1], dtype=np.int64), np.asarray(c[2], dtype=np.int64))
         for (topic, schema), c in raw.items() if schema
     }
-    stored = reader.scenario()
     return LoadedLog(
         robots=robots,
         topics=topics,
@@ -192,5 +213,35 @@ def load_series(
 
 _COLUMNS = (
     "sim_time_s", "seq", "stamp_ns", "log_time_ns", "pose", "error", "reference",
-    "leader_seq", "leader_stamp_ns", "mode",
+    "leader_seq", "leader_stamp_ns", "mode", "leader",
 )
+
+
+def _add_true_errors(robots: dict[str, RobotSeries], scenario: Scenario) -> None:
+    """Fill each follower's ``true_error`` from its leader's state of the same tick."""
+    rate = scenario.control_rate_hz
+    ids = {r.id for r in scenario.robots}
+    for series in robots.values():
+        series.true_error = np.full_like(series.error, np.nan)
+        if series.leader_id is None or series.robot_id not in ids:
+            continue
+        d = scenario.robot_by_id(series.robot_id).physical(scenario.robot).lookahead_m
+        ticks = np.rint(series.sim_time_s * rate).astype(np.int64)
+        leaders = np.array(series.leaders)
+        for leader_id in set(series.leaders) - {""}:
+            lead = robots.get(leader_id)
+            if lead is None or lead.sim_time_s.size == 0:
+                continue
+            lead_ticks = np.rint(lead.sim_time_s * rate).astype(np.int64)
+            order = np.argsort(lead_ticks, kind="stable")
+            sorted_ticks = lead_ticks[order]
+            mine = np.flatnonzero(leaders == leader_id)
+            pos = np.clip(np.searchsorted(sorted_ticks, ticks[mine]), 0, sorted_ticks.size - 1)
+            found = sorted_ticks[pos] == ticks[mine]
+            rows, match = mine[found], order[pos[found]]
+            if rows.size == 0:
+                continue
+            ref = series.reference[rows]
+            reference = ReferenceSample(ref[:, 0], ref[:, 1], ref[:, 2], ref[:, 3])
+            err = formation_error(series.pose[rows], lead.pose[match], reference, d)
+            series.true_error[rows] = np.stack([err.ex_m, err.ey_m, err.etheta_rad], axis=-1)

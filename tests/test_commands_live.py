@@ -13,7 +13,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import pytest
 import zenoh
 
 from bus.keys import replies_key, request_key
@@ -29,6 +28,8 @@ CHAIN = """
 name = "{name}"
 duration_s = {duration}
 on_failure = "continue"
+# Generous for a loaded 2-core CI machine; the health test measures against it.
+leader_timeout_s = 0.3
 [robot]
 gains = [1.5, 1.5]
 [[robots]]
@@ -61,13 +62,14 @@ def _command(endpoint: str, fleet: str, *args: str) -> subprocess.CompletedProce
     return formation("command", *args, "--fleet", fleet, "--connect", endpoint, timeout_s=30)
 
 
-def _finish(run: subprocess.Popen[str], *, interrupt: bool = False) -> str:
+def _finish(run: subprocess.Popen[str], endpoint: str, *, interrupt: bool = False) -> str:
     """Wait for the launcher to end the run, or end it early with Ctrl-C (which finishes
-    the recording as well)."""
+    the recording as well); no process of the run may be left."""
     if interrupt:
         run.send_signal(signal.SIGINT)
     out, _ = run.communicate(timeout=120)
     assert run.returncode == (130 if interrupt else 0), out
+    assert not processes_mentioning(endpoint), "processes left behind"
     return out
 
 
@@ -92,10 +94,10 @@ def test_a_live_set_follows_the_blend_from_the_replied_start_with_millimetre_err
         assert reply["accepted"] is True
         start_s = reply["start_s"]
     finally:
-        out = _finish(run)
+        out = _finish(run, endpoint)
     assert "0 lost" in out
     series = load_series(record).robots["f1"]
-    t, ref, err = _sorted(series.sim_time_s, series.reference, series.position_error_m)
+    t, ref, err = _sorted(series.sim_time_s, series.reference, series.true_position_error_m)
     blend_l = Blend(0.3, 0.1, start_s, 3.0)
     blend_phi = Blend(math.radians(150.0), math.radians(-20.0), start_s, 3.0)
     expected_l = np.array([blend_l.sample(x)[0] for x in t])
@@ -127,7 +129,7 @@ def test_a_live_shape_brings_every_follower_to_its_slot(
         assert result.returncode == 0, result.stdout + result.stderr
         assert result.stdout.startswith("accepted")
     finally:
-        _finish(run)
+        _finish(run, endpoint)
     log = load_series(record)
     final = {rid: s.seq.argmax() for rid, s in log.robots.items()}
     for slot in shape_slots("wedge", 0.35, "leader", ["f1", "f2", "f3"]):
@@ -184,11 +186,11 @@ def test_every_invalid_request_is_rejected_with_its_reason_and_the_fleet_keeps_f
         usage = _command(endpoint, "invalid", "set", "f1", "--l-m", "abc")
         assert usage.returncode == 2
     finally:
-        _finish(run, interrupt=True)
+        _finish(run, endpoint, interrupt=True)
     log = load_series(record)
     for rid in ("f1", "f2", "f3"):
         s = log.robots[rid]
-        t, err, ref = _sorted(s.sim_time_s, s.position_error_m, s.reference)
+        t, err, ref = _sorted(s.sim_time_s, s.true_position_error_m, s.reference)
         # Started in formation (bar the first tick, before any leader state arrived): the
         # requests, all sent after 1 s, never disturbed it.
         assert err[t >= 1.0].max() < 1e-3, rid
@@ -217,7 +219,7 @@ def test_a_killed_leader_sends_its_follower_to_holding_and_a_restart_resumes_tra
             os.kill(_pid_of("--id leader", endpoint), signal.SIGKILL)
             i, held = watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "holding",
                                      timeout_s=5.0)
-            timeout_s = 5 / 50
+            timeout_s = 0.3
             assert (held.stamp_ns - killed_ns) / 1e9 <= timeout_s + 3 / 50
             # Its own follower sees it stopped and keeps following it.
             watch.wait_for(lambda s: s.robot_id == "f2" and s.mode == "tracking", after=i)
@@ -239,16 +241,9 @@ def test_a_killed_leader_sends_its_follower_to_holding_and_a_restart_resumes_tra
             assert abs(first.pose.x_m - last.pose.x_m) < 0.01
             assert first.seq == last.seq + 1
     finally:
-        out = _finish(run)
+        out = _finish(run, endpoint)
         if restarted is not None:
             restarted.wait(timeout=30)
     assert "robot 'leader' exited with signal SIGKILL" in out
     f1 = load_series(record).robots["f1"]
     assert "holding" in f1.modes and f1.modes[-1] == "tracking"
-
-
-@pytest.fixture(autouse=True)
-def _no_leftovers() -> object:
-    yield
-    assert not [p for p in processes_mentioning("supervisor.cli") if "--connect tcp/127.0.0.1" in p
-                and "command" not in p]

@@ -99,7 +99,7 @@ def test_the_paper_in_real_time_converges_and_records_every_state(
         assert sorted(series.seq.tolist()) == list(range(501))  # ticks 0..500, no gaps
     follower = log.robots["follower"]
     order = np.argsort(follower.sim_time_s)
-    final = float(follower.position_error_m[order][-1])
+    final = float(follower.true_position_error_m[order][-1])
     assert final < 2e-3
     assert log.scenario is not None and log.scenario.robot.gains == (1.5, 1.5)
 
