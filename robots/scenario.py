@@ -187,6 +187,8 @@ class Scenario(_Strict):
     on_failure: Literal["stop", "continue"] = "stop"
     min_separation_m: Positive | None = None
     network: NetworkConfig = NetworkConfig()
+    secure: bool = False
+    """Launch with access control (as ``formation run --secure``)."""
     robot: RobotDefaults = RobotDefaults()
     robots: Annotated[list[RobotConfig], Field(min_length=1)] = Field(
         default_factory=_paper_robots

@@ -117,7 +117,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_fleet(LaunchOptions(
         scenario_path=args.scenario, duration_s=args.duration_s, record=args.record,
         lockstep=args.lockstep, listen=args.listen, zenoh_config=args.zenoh_config,
-        quiet=args.quiet,
+        quiet=args.quiet, secure=args.secure,
     ))
 
 
@@ -205,6 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
                    help=f"router endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
+    p.add_argument("--secure", action="store_true",
+                   help="the router admits only this run's processes, each to its own keys")
     network(p, connect=False)
     p.set_defaults(func=_cmd_run)
 

@@ -24,6 +24,7 @@ from typing import IO, TextIO
 
 import zenoh
 
+from bus.access import FleetIdentities, write_secure_configs
 from bus.keys import alive_pattern, parse_key, state_pattern
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.errors import FormationError
@@ -48,6 +49,7 @@ class LaunchOptions:
     listen: str = "tcp/127.0.0.1:7447"
     zenoh_config: Path | None = None
     quiet: bool = False
+    secure: bool = False
     out: TextIO = field(default_factory=lambda: sys.stdout)
 
 
@@ -156,12 +158,12 @@ class _Fleet:
         self.opts = opts
         self.children: list[_Child] = []
 
-    def spawn(self, name: str, role: str, args: list[str]) -> _Child:
+    def spawn(self, name: str, role: str, args: list[str], zenoh_config: Path | None) -> _Child:
         log_path = self.record.with_name(f"{self.record.stem}.{name}.log")
         log_file = log_path.open("wb")
         cmd = [sys.executable, "-u", "-m", "supervisor.cli", *args]
-        if self.opts.zenoh_config is not None:
-            cmd += ["--zenoh-config", str(self.opts.zenoh_config)]
+        if zenoh_config is not None:
+            cmd += ["--zenoh-config", str(zenoh_config)]
         process = subprocess.Popen(
             cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
             start_new_session=True, preexec_fn=_die_with_parent,
@@ -238,18 +240,32 @@ def run_fleet(opts: LaunchOptions) -> int:
     shutdown = ShutdownFlag()
     fleet = _Fleet(record, opts)
     lines = _command_lines(opts, scenario, record)
+    configs: dict[str, Path] = {}
+    secure = opts.secure or scenario.secure
+    if secure:
+        if opts.zenoh_config is not None:
+            raise LaunchError("--secure and --zenoh-config together: put the ids and access "
+                              "control in your own config files instead (see README)")
+        ids = FleetIdentities.generate([r.id for r in scenario.robots])
+        configs = write_secure_configs(record.with_name(f"{record.stem}.secure"),
+                                       scenario.name, ids)
     t0 = time.monotonic()
     for name, args in lines.items():
         role = name.split("-", 1)[0]
-        fleet.spawn(name.removeprefix("robot-"), role, args)
+        config = configs.get(name, opts.zenoh_config)
+        fleet.spawn(name.removeprefix("robot-"), role, args, config)
     print(f"fleet {scenario.name!r}: {len(scenario.robots)} robots, "
           f"{'lockstep' if opts.lockstep else 'real time'}, {duration_s:g} s, router "
           f"{opts.listen}; logs beside {record}", file=out)
+    if secure:
+        print(f"secure: the router admits only this run's processes; operator commands need "
+              f"--zenoh-config {configs['operator']}", file=out)
     status = 0
     interrupted = False
     tty = out.isatty() and not opts.quiet
     try:
-        with open_session(client_config(opts.listen, extra_config=opts.zenoh_config),
+        watch_config = configs.get("launcher", opts.zenoh_config)
+        with open_session(client_config(opts.listen, extra_config=watch_config),
                           shutdown) as session:
             watch = _Watch(session, scenario.name)
             expected = len(scenario.robots) + 2  # robots, recorder, supervisor
