@@ -206,6 +206,8 @@ class FleetStatus(_Wire):
     lockstep: bool
     sim_time_s: Finite
     robots: list[RobotStatus]
+    supervisor_rejected: Annotated[int, Field(ge=0)] = 0
+    """Messages that reached the supervisor and did not validate."""
 
 
 class ResumeInfo(_Wire):

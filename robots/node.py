@@ -47,6 +47,8 @@ log = logging.getLogger("formation.robot")
 _WAIT_SLICE_S = 0.05
 """Longest uninterrupted wait, so a shutdown request is seen within this time."""
 _RESUME_TIMEOUT_S = 2.0
+MAX_CATCH_UP_TICKS = 10
+"""A real-time robot more ticks behind than this skips ahead instead of bursting."""
 
 
 @dataclass
@@ -107,6 +109,8 @@ class RobotNode:
         self._impairment = LinkImpairment.seeded(net.delay_ms, net.jitter_ms, net.loss,
                                                  net.seed, robot_id)
         self.seq = 0
+        self._v_mps = 0.0
+        self._w_rad_s = 0.0
         self._publisher: zenoh.Publisher | None = None
         self._subscribers = [
             session.declare_subscriber(start_key(fleet), self._on_start),
@@ -123,7 +127,10 @@ class RobotNode:
     def _reject(self, what: str, exc: Exception) -> None:
         with self.inbox.changed:
             self.inbox.rejected += 1
-        log.warning("rejected %s: %s", what, exc)
+            count = self.inbox.rejected
+        # A flood of bad messages must not flood the log: the first ten, then every 1000th.
+        if count <= 10 or count % 1000 == 0:
+            log.warning("rejected %s (%d so far): %s", what, count, exc)
 
     def _on_start(self, sample: zenoh.Sample) -> None:
         try:
@@ -137,9 +144,16 @@ class RobotNode:
 
     def _on_tick(self, sample: zenoh.Sample) -> None:
         try:
-            self.inbox.ticks.put(decode(TickMessage, sample.payload.to_bytes()).tick)
+            tick = decode(TickMessage, sample.payload.to_bytes()).tick
         except MessageError as exc:
             self._reject("tick", exc)
+            return
+        start = self.inbox.start
+        if start is None or not start.lockstep:
+            # Only a lockstep run consumes ticks; anything else would pile up unread.
+            self._reject("tick", ValueError("not a lockstep run"))
+            return
+        self.inbox.ticks.put(tick)
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         try:
@@ -343,11 +357,20 @@ class RobotNode:
             if now < deadline_ns:
                 self.shutdown.wait((deadline_ns - now) / 1e9)
                 continue
-            # A late tick still runs, at its own sim time: one state per tick, none skipped.
+            behind = (now - deadline_ns) // dt_ns
+            if behind > MAX_CATCH_UP_TICKS and k < ticks:
+                # Far behind (the process was stopped or starved): the wheels kept turning
+                # with the held command; carry the plant over the gap to the current tick.
+                skip = min(int(behind), ticks - k)
+                self.pose = integrate_pose(self.pose, self._v_mps, self._w_rad_s, skip * dt_s)
+                log.warning("fell %d ticks behind; carried on at tick %d", skip, k + skip)
+                k += skip
+            # A tick a little late still runs, at its own sim time.
             t_s = k * dt_s
             self._apply_commands(t_s)
             leader, fresh = self._leader_now(now)
             v, w = self._publish(t_s, leader, fresh, self.scenario.predict_leader)
+            self._v_mps, self._w_rad_s = v, w
             if k < ticks:
                 self.pose = integrate_pose(self.pose, v, w, dt_s)
             k += 1

@@ -130,6 +130,10 @@ class RobotConfig(_Strict):
     lookahead_m: Positive | None = None
     max_wheel_speed_rad_s: Positive | None = None
     gains: tuple[Positive, Positive] | None = None
+    restart: Literal["never", "on-failure"] = "never"
+    """What ``formation run`` does when this robot's process dies: a restarted robot
+    rejoins from the state it last published."""
+    max_restarts: Annotated[int, Field(ge=0, le=1000)] = 3
 
     @model_validator(mode="after")
     def _consistent(self) -> RobotConfig:
@@ -145,7 +149,7 @@ class RobotConfig(_Strict):
 
     def physical(self, defaults: RobotDefaults) -> RobotDefaults:
         """This robot's geometry and gains: its own values over the fleet defaults."""
-        own = {k: getattr(self, k) for k in RobotDefaults.model_fields}
+        own = {k: getattr(self, k) for k in type(defaults).model_fields}
         return defaults.model_copy(update={k: v for k, v in own.items() if v is not None})
 
 

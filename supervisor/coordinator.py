@@ -76,6 +76,8 @@ class _FleetView:
     targets: dict[str, tuple[float, float]] = field(default_factory=dict)
     """Per follower, the (l*, phi*) its reference ends at after every accepted change."""
     history: dict[str, list[FormationCommand]] = field(default_factory=dict)
+    rejected: int = 0
+    """Messages that reached the supervisor and did not validate."""
     changed: threading.Condition = field(default_factory=threading.Condition)
 
 
@@ -150,7 +152,16 @@ class Supervisor:
         try:
             state = decode(RobotState, sample.payload.to_bytes())
         except MessageError as exc:
-            log.warning("ignored a state that does not validate: %s", exc)
+            with self.view.changed:
+                self.view.rejected += 1
+                count = self.view.rejected
+            if count <= 10 or count % 1000 == 0:
+                log.warning("ignored a state that does not validate (%d so far): %s", count, exc)
+            return
+        info = parse_key(str(sample.key_expr))
+        if info is None or info.name != state.robot_id or state.robot_id not in self.specs:
+            with self.view.changed:
+                self.view.rejected += 1
             return
         with self.view.changed:
             self.view.last_seq[state.robot_id] = state.seq
@@ -269,7 +280,8 @@ class Supervisor:
             self._status_seq += 1
             return FleetStatus(seq=self._status_seq, stamp_ns=now, fleet=self.fleet,
                                started=self.start is not None, lockstep=self.lockstep,
-                               sim_time_s=self.sim_time_s(), robots=robots)
+                               sim_time_s=self.sim_time_s(), robots=robots,
+                               supervisor_rejected=self.view.rejected)
 
     def _on_status(self, query: zenoh.Query) -> None:
         query.reply(status_key(self.fleet), self.status().model_dump_json().encode())

@@ -60,7 +60,9 @@ class _Child:
     process: subprocess.Popen[bytes]
     log_path: Path
     log_file: IO[bytes]
+    command: list[str]
     reported: bool = False
+    restarts: int = 0
 
     def tail(self, lines: int = 12) -> list[str]:
         self.log_file.flush()
@@ -164,13 +166,24 @@ class _Fleet:
         cmd = [sys.executable, "-u", "-m", "supervisor.cli", *args]
         if zenoh_config is not None:
             cmd += ["--zenoh-config", str(zenoh_config)]
-        process = subprocess.Popen(
+        child = _Child(name, role, self._popen(cmd, log_file), log_path, log_file, cmd)
+        self.children.append(child)
+        return child
+
+    @staticmethod
+    def _popen(cmd: list[str], log_file: IO[bytes]) -> subprocess.Popen[bytes]:
+        return subprocess.Popen(
             cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
             start_new_session=True, preexec_fn=_die_with_parent,
         )
-        child = _Child(name, role, process, log_path, log_file)
-        self.children.append(child)
-        return child
+
+    def restart(self, child: _Child) -> None:
+        """Start ``child``'s command again; its output goes on in the same log file."""
+        child.log_file.write(f"--- restart {child.restarts + 1} ---\n".encode())
+        child.log_file.flush()
+        child.process = self._popen(child.command, child.log_file)
+        child.restarts += 1
+        child.reported = False
 
     def by_role(self, *roles: str) -> list[_Child]:
         return [c for c in self.children if c.role in roles]
@@ -287,17 +300,26 @@ def run_fleet(opts: LaunchOptions) -> int:
                     failed = [c for c in fleet.children if not c.reported
                               and c.process.poll() is not None
                               and (c.process.returncode != 0 or c.role in ("router", "recorder"))]
+                    fatal = False
                     for c in failed:
                         _report_death(c, out)
-                    fatal = [c for c in failed
-                             if not (c.role == "robot" and scenario.on_failure == "continue")]
+                        if c.role != "robot":
+                            fatal = True  # router, recorder or supervisor: the run cannot go on
+                            continue
+                        cfg = scenario.robot_by_id(c.name)
+                        if cfg.restart == "on-failure" and c.restarts < cfg.max_restarts:
+                            print(f"restarting robot {c.name!r} "
+                                  f"({c.restarts + 1} of {cfg.max_restarts})", file=out)
+                            fleet.restart(c)
+                        elif scenario.on_failure != "continue":
+                            fatal = True
                     if fatal:
                         status = 1
                         break
                     if supervisor.process.poll() is not None:
                         status = 0 if supervisor.process.returncode == 0 else 1
-                        if status:
-                            _report_death(supervisor, out) if not supervisor.reported else None
+                        if status and not supervisor.reported:
+                            _report_death(supervisor, out)
                         break
                     now = time.monotonic()
                     if not opts.quiet and now - last_line >= (0.2 if tty else 2.0):

@@ -1,0 +1,231 @@
+"""Faults with real processes: SIGKILL of each kind of process mid-run, and a hung one.
+
+Each test starts a real fleet, waits for it to run (on messages, not time), injects the
+fault, and checks what the rest did, what the launcher said and what the recording kept.
+Every run is bounded and ends by itself or by Ctrl-C from the test.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from bus.recording import LogReader
+from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
+from supervisor.analysis import load_series
+
+FLEET = """
+name = "{name}"
+duration_s = {duration}
+leader_timeout_s = 0.3
+[robot]
+gains = [1.5, 1.5]
+[[robots]]
+id = "leader"
+trajectory = {{ kind = "line", speed_mps = 0.05 }}
+{leader_extra}
+[[robots]]
+id = "f1"
+leader = "leader"
+{f1_extra}
+[[robots]]
+id = "f2"
+leader = "f1"
+l_m = 0.3
+phi_deg = 180.0
+{f2_extra}
+"""
+
+
+class Fleet:
+    """A running fleet under test: its launcher, endpoint and a watcher of its states."""
+
+    def __init__(self, tmp: Path, write: Callable[[str, str], Path], name: str,
+                 duration: float = 30.0, **extra: str) -> None:
+        text = FLEET.format(name=name, duration=duration,
+                            leader_extra=extra.get("leader", ""), f1_extra=extra.get("f1", ""),
+                            f2_extra=extra.get("f2", ""))
+        self.name = name
+        self.record = tmp / f"{name}.mcap"
+        self.endpoint = free_endpoint()
+        self.run = start_fleet(write(text, name), self.record, self.endpoint)
+        self.watch = FleetWatcher(self.endpoint, name)
+        self.watch.wait_for(lambda s: s.robot_id == "f2" and s.sim_time_s >= 1.0, 60.0)
+
+    def pid(self, fragment: str) -> int:
+        (line,) = [p for p in processes_mentioning(self.endpoint)
+                   if fragment in p and "python" in p]
+        return int(line.split(":", 1)[0])
+
+    def status(self) -> dict:  # type: ignore[type-arg]
+        result = formation("command", "status", "--json", "--fleet", self.name, "--connect",
+                           self.endpoint, timeout_s=30)
+        assert result.returncode == 0, result.stderr
+        status: dict = json.loads(result.stdout)  # type: ignore[type-arg]
+        return status
+
+    def finish(self, *, interrupt: bool = False, expect: int | None = None) -> str:
+        if interrupt and self.run.poll() is None:
+            self.run.send_signal(signal.SIGINT)
+        try:
+            out, _ = self.run.communicate(timeout=120)
+        finally:
+            self.watch.__exit__()
+        if expect is not None:
+            assert self.run.returncode == expect, out
+        assert not processes_mentioning(self.endpoint), "processes left behind"
+        return out
+
+
+def _complete(record: Path) -> None:
+    with record.open("rb") as f:
+        assert make_reader(f).get_summary() is not None
+
+
+@pytest.fixture
+def fleet(tmp_path: Path, write_scenario: Callable[[str, str], Path]
+          ) -> Callable[..., Fleet]:
+    made: list[Fleet] = []
+
+    def make(name: str, **extra: str) -> Fleet:
+        f = Fleet(tmp_path, write_scenario, name, **extra)
+        made.append(f)
+        return f
+
+    yield make  # type: ignore[misc]
+    for f in made:  # a failed test still stops its fleet
+        if f.run.poll() is None:
+            f.run.kill()
+            f.run.wait()
+        for line in processes_mentioning(f.endpoint):
+            os.kill(int(line.split(":", 1)[0]), signal.SIGKILL)
+
+
+def test_a_killed_follower_stops_the_run_with_its_name_and_the_recording_is_finished(
+    fleet: Callable[..., Fleet],
+) -> None:
+    f = fleet("killf")
+    _, last = f.watch.wait_for(lambda s: s.robot_id == "f2")
+    os.kill(f.pid("--id f2"), signal.SIGKILL)
+    out = f.finish(expect=1)
+    assert "robot 'f2' exited with signal SIGKILL" in out
+    _complete(f.record)
+    f2 = load_series(f.record).robots["f2"]
+    assert f2.seq.max() >= last.seq  # everything it published before dying was recorded
+
+
+def test_a_killed_follower_with_restart_on_failure_rejoins_where_it_was(
+    fleet: Callable[..., Fleet],
+) -> None:
+    f = fleet("restartf", f2='restart = "on-failure"')
+    os.kill(f.pid("--id f2"), signal.SIGKILL)
+    before = [s for s in f.watch.states if s.robot_id == "f2"][-1]
+    _, back = f.watch.wait_for(lambda s: s.robot_id == "f2" and s.seq > before.seq, 30.0)
+    assert back.seq == before.seq + 1
+    assert abs(back.pose.x_m - before.pose.x_m) < 1e-9  # resumed from its last state
+    f.watch.wait_for(lambda s: s.robot_id == "f2" and s.mode == "tracking"
+                     and s.sim_time_s > back.sim_time_s + 1.0)
+    out = f.finish(interrupt=True, expect=130)
+    assert "restarting robot 'f2' (1 of 3)" in out
+    f2 = load_series(f.record).robots["f2"]
+    assert sorted(f2.seq.tolist()) == list(range(int(f2.seq.max()) + 1))  # no seq lost
+
+
+def test_a_killed_fleet_leader_with_restart_sends_followers_to_holding_and_back(
+    fleet: Callable[..., Fleet],
+) -> None:
+    f = fleet("killl", leader='restart = "on-failure"')
+    n = len(f.watch.states)
+    killed_ns = time.time_ns()
+    os.kill(f.pid("--id leader"), signal.SIGKILL)
+    i, held = f.watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "holding", after=n)
+    assert (held.stamp_ns - killed_ns) / 1e9 < 0.3 + 0.1
+    f.watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking", after=i,
+                     timeout_s=30.0)
+    out = f.finish(interrupt=True, expect=130)
+    assert "robot 'leader' exited with signal SIGKILL" in out
+    assert "restarting robot 'leader'" in out
+
+
+def test_a_killed_supervisor_stops_the_run_cleanly_and_the_recording_is_finished(
+    fleet: Callable[..., Fleet],
+) -> None:
+    f = fleet("killsup")
+    os.kill(f.pid("supervisor.cli supervisor"), signal.SIGKILL)
+    out = f.finish(expect=1)
+    assert "supervisor 'supervisor' exited with signal SIGKILL" in out
+    _complete(f.record)
+    assert len(load_series(f.record).robots) == 3
+
+
+def test_a_killed_recorder_loses_at_most_its_flush_interval(
+    fleet: Callable[..., Fleet], tmp_path: Path,
+) -> None:
+    f = fleet("killrec")
+    f.watch.wait_for(lambda s: s.sim_time_s >= 3.0)
+    os.kill(f.pid("supervisor.cli record"), signal.SIGKILL)
+    killed_ns = time.time_ns()
+    out = f.finish(expect=1)
+    assert "recorder 'recorder' exited with signal SIGKILL" in out
+    reader = LogReader(f.record)
+    messages = list(reader.messages())
+    assert reader.truncated
+    newest_ns = max(m.log_time_ns for m in messages)
+    assert (killed_ns - newest_ns) / 1e9 <= 0.5 + 0.3  # flush interval plus scheduling slack
+    # Everything received up to the last flush is there, without a gap.
+    for rid in ("leader", "f1", "f2"):
+        seqs = sorted(m.sequence for m in messages if m.topic.endswith(f"/{rid}/state"))
+        assert seqs == list(range(seqs[0], seqs[-1] + 1))
+    repaired = tmp_path / "repaired.mcap"
+    assert formation("repair", str(f.record), str(repaired)).returncode == 0
+    _complete(repaired)
+
+
+def test_a_killed_router_stops_the_run_and_the_recorder_still_finishes_its_file(
+    fleet: Callable[..., Fleet],
+) -> None:
+    f = fleet("killrouter")
+    _, last = f.watch.wait_for(lambda s: s.robot_id == "leader")
+    os.kill(f.pid("supervisor.cli router"), signal.SIGKILL)
+    out = f.finish(expect=1)
+    assert "router 'router' exited with signal SIGKILL" in out
+    _complete(f.record)
+    assert load_series(f.record).robots["leader"].seq.max() >= last.seq
+
+
+def test_a_hung_follower_is_declared_gone_within_the_lease_and_comes_back_on_sigcont(
+    fleet: Callable[..., Fleet],
+) -> None:
+    f = fleet("hung")
+    pid = f.pid("--id f1")
+    n = len(f.watch.states)
+    stopped_ns = time.time_ns()
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        # Its follower holds within the leader timeout ...
+        i, held = f.watch.wait_for(lambda s: s.robot_id == "f2" and s.mode == "holding",
+                                   after=n)
+        assert (held.stamp_ns - stopped_ns) / 1e9 < 0.3 + 0.1
+        # ... and the supervisor declares it gone once the 3 s transport lease runs out.
+        deadline = time.monotonic() + 10.0
+        while next(r for r in f.status()["robots"] if r["robot_id"] == "f1")["alive"]:
+            assert time.monotonic() < deadline, "a hung robot was never declared gone"
+            time.sleep(0.2)  # polling a bounded wait on the supervisor's view
+        gone_after_s = (time.time_ns() - stopped_ns) / 1e9
+        assert gone_after_s < 3.0 + 2.0
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    j, _ = f.watch.wait_for(lambda s: s.robot_id == "f1", after=i)
+    f.watch.wait_for(lambda s: s.robot_id == "f2" and s.mode == "tracking", after=j)
+    deadline = time.monotonic() + 15.0
+    while not next(r for r in f.status()["robots"] if r["robot_id"] == "f1")["alive"]:
+        assert time.monotonic() < deadline, "the robot never came back after SIGCONT"
+        time.sleep(0.2)
+    f.finish(interrupt=True, expect=130)
