@@ -47,6 +47,8 @@ log = logging.getLogger("formation.robot")
 _WAIT_SLICE_S = 0.05
 """Longest uninterrupted wait, so a shutdown request is seen within this time."""
 _RESUME_TIMEOUT_S = 2.0
+_FUTURE_TOLERANCE_NS = 1_000_000_000
+"""Clock skew tolerated between machines before a leader state counts as from the future."""
 MAX_CATCH_UP_TICKS = 10
 """A real-time robot more ticks behind than this skips ahead instead of bursting."""
 
@@ -167,6 +169,10 @@ class RobotNode:
         if cmd.leader == self.spec.robot_id:
             self._reject("command", ValueError("a robot cannot lead itself"))
             return
+        if cmd.l_m is not None and cmd.l_m < self.scenario.min_separation():
+            self._reject("command", ValueError(
+                f"l_m {cmd.l_m} below min_separation_m {self.scenario.min_separation()}"))
+            return
         self.inbox.commands.put(cmd)
 
     def _on_leader(self, sample: zenoh.Sample) -> None:
@@ -181,6 +187,15 @@ class RobotNode:
                 f"state of {state.robot_id!r} on {expected!r}'s key"))
             return
         now = time.time_ns()
+        if state.stamp_ns > now + _FUTURE_TOLERANCE_NS:
+            self._reject("leader state", ValueError("stamped in the future"))
+            return
+        start = self.inbox.start
+        if (start is not None and not start.lockstep
+                and state.sim_time_s > (now - start.start_ns) / 1e9 + _FUTURE_TOLERANCE_NS / 1e9):
+            self._reject("leader state", ValueError(f"sim time {state.sim_time_s} is ahead of "
+                                                    "the fleet's clock"))
+            return
         with self.inbox.changed:
             if self.inbox.start is not None and self.inbox.start.lockstep:
                 self.inbox.by_seq[(state.robot_id, state.seq)] = state

@@ -146,6 +146,8 @@ def load_series(
             continue
         try:
             d = json.loads(msg.data)
+            if d["robot_id"] != info.name:
+                raise ValueError("a state on another robot's key")
             pose = d["pose"]
             err = d.get("error")
             ref = d.get("reference")

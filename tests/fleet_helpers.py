@@ -96,9 +96,14 @@ class FleetWatcher:
         self._sub = self._session.declare_subscriber(state_pattern(fleet), self._on_state)
 
     def _on_state(self, sample: object) -> None:
-        from bus.messages import RobotState, decode
+        from bus.messages import MessageError, RobotState, decode
 
-        state = decode(RobotState, sample.payload.to_bytes())  # type: ignore[attr-defined]
+        try:
+            state = decode(RobotState, sample.payload.to_bytes())  # type: ignore[attr-defined]
+        except MessageError:
+            return  # tests that flood the fleet with garbage watch only real states
+        if str(sample.key_expr).split("/")[-2] != state.robot_id:  # type: ignore[attr-defined]
+            return
         with self.changed:
             self.states.append(state)
             self.changed.notify_all()
