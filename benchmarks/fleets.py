@@ -2,11 +2,31 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from robots.scenario import Scenario
 
-__all__ = ["wedge_fleet"]
+__all__ = ["wedge_fleet", "wedge_fleet_toml"]
+
+
+def _wedge_data(robots: int, duration_s: float, name: str) -> dict[str, Any]:
+    """The scenario mapping (as a TOML file would decode) of ``wedge_fleet``."""
+    entries: list[dict[str, Any]] = [
+        {"id": "r0", "trajectory": {"kind": "circle", "speed_mps": 0.05, "radius_m": 2.0}}
+    ]
+    for k in range(1, robots):
+        entry: dict[str, Any] = {
+            "id": f"r{k}",
+            "leader": "r0" if k <= 2 else f"r{k - 2}",
+            "l_m": 0.3,
+            "phi_deg": 140.0 if k % 2 else -140.0,
+        }
+        if k <= 2:
+            entry["initial_error"] = {"ex_m": 0.02, "ey_m": -0.02}
+        entries.append(entry)
+    return {"name": name, "duration_s": duration_s, "robot": {"gains": [1.5, 1.5]},
+            "robots": entries}
 
 
 def wedge_fleet(robots: int, duration_s: float, name: str = "bench") -> Scenario:
@@ -15,22 +35,31 @@ def wedge_fleet(robots: int, duration_s: float, name: str = "bench") -> Scenario
     Follower k follows follower k-2 (or the leader), alternating sides, so the fleet is a
     tree of depth about robots/2 with two branches.
     """
-    entries: list[dict[str, Any]] = [
-        {"id": "r0", "trajectory": {"kind": "circle", "speed_mps": 0.05, "radius_m": 2.0}}
-    ]
-    for k in range(1, robots):
-        leader = "r0" if k <= 2 else f"r{k - 2}"
-        entries.append({
-            "id": f"r{k}",
-            "leader": leader,
-            "l_m": 0.3,
-            "phi_deg": 140.0 if k % 2 else -140.0,
-            "initial_error": {"ex_m": 0.02, "ey_m": -0.02} if k <= 2 else None,
-        })
-    for e in entries:
-        if e.get("initial_error") is None:
-            e.pop("initial_error", None)
-    return Scenario.model_validate(
-        {"name": name, "duration_s": duration_s, "robot": {"gains": [1.5, 1.5]},
-         "robots": entries}
-    )
+    return Scenario.model_validate(_wedge_data(robots, duration_s, name))
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string of plain ids is a TOML basic string
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"no TOML form for {type(value).__name__}")
+
+
+def wedge_fleet_toml(robots: int, duration_s: float, name: str = "bench") -> str:
+    """``wedge_fleet(robots, duration_s, name)`` as the text of a scenario file, for runs
+    whose processes read the scenario from disk."""
+    data = _wedge_data(robots, duration_s, name)
+    lines = [f"name = {_toml_value(data['name'])}", f"duration_s = {data['duration_s']!r}",
+             "", "[robot]"]
+    lines += [f"{k} = {_toml_value(v)}" for k, v in data["robot"].items()]
+    for entry in data["robots"]:
+        lines += ["", "[[robots]]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in entry.items()]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,252 @@
+"""Real-time fleets of 10, 25 and 50 robots at 50 Hz (``formation run``): CPU, late
+ticks, start-up time and convergence.
+
+Run: ``python -m benchmarks.bench_realtime [--robots 10,25,50] [--duration-s 10]``.
+
+Each case writes ``benchmarks.fleets.wedge_fleet_toml(n, duration)`` to a temporary file
+and runs the real launcher on a free loopback port.
+
+* CPU: every process of the run (launcher, router, recorder, supervisor, robots) is
+  sampled from /proc while it runs; the figure is the CPU used between 1 s after the
+  start instant and 0.5 s before the end, per second of (real = sim) time, also as a
+  share of the machine's cores. The whole run's CPU, start-up and shutdown included, is
+  ``getrusage(RUSAGE_CHILDREN)`` around it (the launcher waits for all its children).
+* Late ticks: the deadline of tick k is ``StartMessage.start_ns + k * period``; a state
+  is late when its ``stamp_ns`` is more than a quarter period after its deadline.
+* Start-up: what the launcher prints as ``all N robots alive after X s``.
+* Converged: every follower's final position error (``supervisor.analysis``) < 5 mm;
+  beside it the same count for the ideal run, ``simulate(scenario, sampled=True)`` in this
+  process, since a deep wedge can fail to converge by itself.
+* Own CPU: what this script's /proc sampling cost, so it can be told apart.
+* Platform floor: before the fleets, this process alone wakes at 50 Hz deadlines the way a
+  robot does (``threading.Event.wait`` to the deadline) for ``--floor-s``; its late share
+  is what the machine gives a bare loop with nothing else running.
+
+The baseline of the ratio is the first (smallest) fleet: per-robot CPU relative to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import signal
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.bench_lockstep import ROLES, CpuSamples, free_endpoint, run_formation
+from benchmarks.fleets import wedge_fleet, wedge_fleet_toml
+from bus.keys import parse_key
+from bus.messages import StartMessage, decode
+from bus.recording import LogReader
+from robots.simulation import simulate
+from supervisor.analysis import analyze_series, load_series
+
+__all__ = ["main"]
+
+RATE_HZ = 50.0
+"""Control rate of ``wedge_fleet`` (the scenario default)."""
+LATE_FRACTION = 0.25
+"""A state is late when stamped more than this share of a period after its deadline."""
+CONVERGED_M = 0.005
+SETTLE_S = 1.0
+"""CPU is measured from this long after the start instant ..."""
+END_MARGIN_S = 0.5
+"""... to this long before the end of the run."""
+
+
+@dataclass(frozen=True)
+class _Case:
+    robots: int
+    alive_after_s: float | None
+    cpu_cores: float
+    """CPU seconds per second of the run, all processes, start-up excluded."""
+    by_role: dict[str, float]
+    """The same, per role."""
+    total_cpu_s: float
+    """Whole run, start-up and shutdown included (getrusage)."""
+    states: int
+    expected_states: int
+    late: int
+    lateness_ms: tuple[float, float, float]
+    """p50, p99 and max of stamp - deadline."""
+    worst_final_error_m: float
+    converged: int
+    """Followers whose final position error is below ``CONVERGED_M``."""
+    ideal_worst_final_error_m: float
+    ideal_converged: int
+    own_cpu: float
+    """This script's CPU seconds per second of the run (the sampling)."""
+    summary: str
+    """The launcher's output when the recording is short of states, else empty."""
+
+
+def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
+    scenario_path = tmp / f"wedge{robots}.toml"
+    scenario_path.write_text(wedge_fleet_toml(robots, duration_s))
+    record = tmp / f"wedge{robots}.mcap"
+    cpu = CpuSamples()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    own_before = resource.getrusage(resource.RUSAGE_SELF)
+    result = run_formation(
+        [str(scenario_path), "--record", str(record), "--quiet"],
+        endpoint=free_endpoint(), log=tmp / f"wedge{robots}.out", timeout_s=timeout_s,
+        poll=cpu, poll_s=0.25,
+    )
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    own_after = resource.getrusage(resource.RUSAGE_SELF)
+    if result.returncode != 0:
+        raise RuntimeError(f"{robots} robots: formation run exited {result.returncode}:\n"
+                           f"{result.output[-3000:]}")
+    start: StartMessage | None = None
+    period_ns = round(1e9 / RATE_HZ)
+    stamps: list[tuple[int, int]] = []
+    for msg in LogReader(record).messages():
+        info = parse_key(msg.topic)
+        if info is None:
+            continue
+        if info.kind == "start":
+            start = decode(StartMessage, msg.data)
+        elif info.kind == "state":
+            # publish_time is the state's stamp_ns (the recording contract); the tick
+            # number comes from its sim time (seq need not equal it after a restart).
+            tick = round(float(json.loads(msg.data)["sim_time_s"]) * RATE_HZ)
+            stamps.append((msg.publish_time_ns, tick))
+    if start is None:
+        raise RuntimeError(f"{robots} robots: no StartMessage in the recording")
+    lateness_ns = [stamp - (start.start_ns + k * period_ns) for stamp, k in stamps]
+    late = sum(1 for x in lateness_ns if x > LATE_FRACTION * period_ns)
+    lat_ms = np.asarray(lateness_ns, dtype=np.float64) / 1e6
+    wall_s, by_role = cpu.window(start.start_ns + round(SETTLE_S * 1e9),
+                                 start.start_ns + round((duration_s - END_MARGIN_S) * 1e9))
+    report = analyze_series(record, load_series(record))
+    finals = [f.final_error_m for f in report.followers]
+    ideal = simulate(wedge_fleet(robots, duration_s), sampled=True).error[-1]
+    ideal_finals = np.hypot(ideal[:, 0], ideal[:, 1])
+    ideal_finals = ideal_finals[~np.isnan(ideal_finals)]
+    ticks = max(1, int(np.floor(duration_s * RATE_HZ + 1e-9)))
+    return _Case(
+        robots=robots, alive_after_s=result.alive_after_s,
+        cpu_cores=sum(by_role.values()) / wall_s if wall_s > 0 else float("nan"),
+        by_role={r: c / wall_s for r, c in by_role.items()} if wall_s > 0 else {},
+        total_cpu_s=(after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
+        states=len(stamps), expected_states=robots * (ticks + 1), late=late,
+        lateness_ms=(float(np.percentile(lat_ms, 50)), float(np.percentile(lat_ms, 99)),
+                     float(lat_ms.max())),
+        worst_final_error_m=max(finals, default=0.0),
+        converged=sum(1 for e in finals if e < CONVERGED_M),
+        ideal_worst_final_error_m=float(ideal_finals.max(initial=0.0)),
+        ideal_converged=int(np.sum(ideal_finals < CONVERGED_M)),
+        own_cpu=((own_after.ru_utime + own_after.ru_stime)
+                 - (own_before.ru_utime + own_before.ru_stime)) / result.elapsed_s,
+        summary="" if len(stamps) >= robots * (ticks + 1) else "\n".join(
+            line for line in result.output.splitlines() if not line.startswith("r")),
+    )
+
+
+def _bare_loop_lateness_ns(duration_s: float) -> list[int]:
+    """Wake-up lateness of a loop paced like a robot's, with no work and no bus."""
+    period_ns = round(1e9 / RATE_HZ)
+    pause = threading.Event()
+    start_ns = time.time_ns() + period_ns
+    ticks = max(1, int(duration_s * RATE_HZ))
+    lateness: list[int] = []
+    k = 0
+    while k < ticks:
+        deadline_ns = start_ns + k * period_ns
+        now = time.time_ns()
+        if now < deadline_ns:
+            pause.wait((deadline_ns - now) / 1e9)
+            continue
+        lateness.append(now - deadline_ns)
+        k += 1
+    return lateness
+
+
+def _robot_counts(text: str) -> list[int]:
+    try:
+        counts = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected e.g. 10,25,50, got {text!r}") from None
+    if not counts or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"expected robot counts >= 1, got {text!r}")
+    return counts
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--robots", type=_robot_counts, default=[10, 25, 50],
+                        help="fleet sizes, comma-separated (default 10,25,50)")
+    parser.add_argument("--duration-s", type=float, default=10.0,
+                        help="length of each run (default 10)")
+    parser.add_argument("--floor-s", type=float, default=5.0,
+                        help="length of the bare-loop platform floor (default 5; 0 = skip)")
+    parser.add_argument("--timeout-s", type=float, default=120.0,
+                        help="longest a single run may take before it is stopped (default 120)")
+    args = parser.parse_args()
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # so the finally blocks run
+    if args.duration_s <= SETTLE_S + END_MARGIN_S:
+        parser.error(f"--duration-s: expected more than {SETTLE_S + END_MARGIN_S:g}")
+    cores = os.cpu_count() or 1
+    period_ms = 1000 / RATE_HZ
+    print(f"machine: {cores} cores; {args.duration_s:g} s runs at {RATE_HZ:g} Hz; late = "
+          f"stamped > {LATE_FRACTION * period_ms:g} ms after the tick's deadline; CPU from "
+          f"{SETTLE_S:g} s after the start to {END_MARGIN_S:g} s before the end")
+    if args.floor_s > 0:
+        floor_ms = np.asarray(_bare_loop_lateness_ns(args.floor_s), dtype=np.float64) / 1e6
+        floor_late = float(np.mean(floor_ms > LATE_FRACTION * period_ms))
+        print(f"platform floor, a bare 50 Hz loop alone for {args.floor_s:g} s: "
+              f"{100 * floor_late:.2f} % late; lateness p50/p99/max "
+              f"{np.percentile(floor_ms, 50):.2f}/{np.percentile(floor_ms, 99):.2f}/"
+              f"{floor_ms.max():.1f} ms")
+    print(f"{'robots':>6} {'alive s':>8} {'CPU s/s':>8} {'% cores':>8} {'ms/s/robot':>10} "
+          f"{'x base':>7} {'run CPU s':>9} {'states':>11} {'late %':>7} "
+          f"{'lateness p50/p99/max ms':>24} {'own CPU':>7}  converged < 5 mm: live | ideal "
+          "(worst final error)")
+    cases: list[_Case] = []
+    with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
+        for n in args.robots:
+            try:
+                c = _case(n, args.duration_s, Path(tmp), args.timeout_s)
+            except RuntimeError as exc:
+                print(f"{n:>6} FAILED: {exc}", flush=True)
+                continue
+            cases.append(c)
+            per_robot = 1000 * c.cpu_cores / n
+            base = 1000 * cases[0].cpu_cores / cases[0].robots
+            alive = "?" if c.alive_after_s is None else f"{c.alive_after_s:.2f}"
+            p50, p99, worst = c.lateness_ms
+            print(f"{n:>6} {alive:>8} {c.cpu_cores:>8.2f} {100 * c.cpu_cores / cores:>8.0f} "
+                  f"{per_robot:>10.1f} {per_robot / base:>7.2f} {c.total_cpu_s:>9.1f} "
+                  f"{f'{c.states}/{c.expected_states}':>11} "
+                  f"{100 * c.late / max(1, c.states):>7.2f} "
+                  f"{f'{p50:.2f}/{p99:.2f}/{worst:.1f}':>24} {c.own_cpu:>7.3f}  "
+                  f"{c.converged}/{n - 1} ({1000 * c.worst_final_error_m:.1f} mm) | "
+                  f"{c.ideal_converged}/{n - 1} ({1000 * c.ideal_worst_final_error_m:.1f} mm)",
+                  flush=True)
+            if c.summary:
+                print("  states missing; the launcher said:\n  | "
+                      + c.summary.replace("\n", "\n  | "), flush=True)
+    print("CPU s per s by role (start-up excluded):")
+    print(f"{'robots':>6} " + " ".join(f"{r:>10}" for r in ROLES)
+          + f" {'per robot':>10}")
+    for c in cases:
+        print(f"{c.robots:>6} " + " ".join(f"{c.by_role.get(r, 0.0):>10.3f}" for r in ROLES)
+              + f" {c.by_role.get('robot', 0.0) / c.robots:>10.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # SIGINT or SIGTERM, after the finally blocks stopped our processes
+        print("interrupted", file=sys.stderr)
+        sys.exit(130)
