@@ -49,6 +49,7 @@ _WAIT_SLICE_S = 0.05
 _RESUME_TIMEOUT_S = 2.0
 _FUTURE_TOLERANCE_NS = 1_000_000_000
 """Clock skew tolerated between machines before a leader state counts as from the future."""
+_MAX_TICKS = 10_000
 MAX_CATCH_UP_TICKS = 10
 """A real-time robot more ticks behind than this skips ahead instead of bursting."""
 
@@ -151,9 +152,10 @@ class RobotNode:
             self._reject("tick", exc)
             return
         start = self.inbox.start
-        if start is None or not start.lockstep:
-            # Only a lockstep run consumes ticks; anything else would pile up unread.
-            self._reject("tick", ValueError("not a lockstep run"))
+        # Only a lockstep run consumes ticks; anything else would pile up unread. (A tick
+        # may overtake the start message: the two arrive through different subscribers.)
+        if (start is not None and not start.lockstep) or self.inbox.ticks.qsize() > _MAX_TICKS:
+            self._reject("tick", ValueError("not a lockstep run, or ticks not consumed"))
             return
         self.inbox.ticks.put(tick)
 
@@ -197,9 +199,14 @@ class RobotNode:
                                                     "the fleet's clock"))
             return
         with self.inbox.changed:
-            if self.inbox.start is not None and self.inbox.start.lockstep:
+            if start is None or start.lockstep:
+                # Before the start message is processed (it comes through another
+                # subscriber and may be overtaken) keep states for lockstep too.
                 self.inbox.by_seq[(state.robot_id, state.seq)] = state
-            elif self._impairment.active:
+            if start is not None and start.lockstep:
+                self.inbox.changed.notify_all()
+                return
+            if self._impairment.active:
                 delay = self._impairment.delay_ns()
                 if delay is None:
                     self.inbox.dropped += 1
@@ -283,10 +290,12 @@ class RobotNode:
             self.spec, self.pose, t_s, reference=self.reference, leader=leader,
             predict=predict, leader_fresh=fresh,
         )
-        state = make_state(self.spec.robot_id, self.seq, time.time_ns(), t_s, self.pose,
-                           decision, self.inbox.rejected)
+        state = make_state(self.spec.robot_id, self.seq, 0, t_s, self.pose, decision,
+                           self.inbox.rejected)
         assert self._publisher is not None, "run() declares the publisher"
-        self._publisher.put(state.model_dump_json().encode())
+        # Stamp last, so the stamp is the instant the message leaves, not when it was made.
+        stamped = state.model_copy(update={"stamp_ns": time.time_ns()})
+        self._publisher.put(stamped.model_dump_json().encode())
         self.seq += 1
         return decision.v_mps, decision.omega_rad_s
 
@@ -360,6 +369,8 @@ class RobotNode:
         return leader, leader is not None and now_ns - received <= timeout_ns
 
     def _run_realtime(self, start: StartMessage, ticks: int) -> int:
+        with self.inbox.changed:
+            self.inbox.by_seq.clear()  # kept only in case this was a lockstep run
         dt_s = self.scenario.tick_s()
         dt_ns = round(dt_s * 1e9)
         k = 0

@@ -59,6 +59,8 @@ COMMAND_LEAD_S = 0.5
 START_DELAY_S = 0.5
 """The common start instant is this far after the supervisor decides to start."""
 LOCKSTEP_TICK_TIMEOUT_S = 10.0
+LOCKSTEP_WINDOW = 16
+"""Most lockstep ticks in flight at once (see ``Supervisor.lockstep_window``)."""
 """A lockstep tick that not every robot answers within this long fails the run."""
 
 
@@ -78,6 +80,8 @@ class _FleetView:
     history: dict[str, list[FormationCommand]] = field(default_factory=dict)
     rejected: int = 0
     """Messages that reached the supervisor and did not validate."""
+    answered: dict[int, int] = field(default_factory=dict)
+    """Lockstep: how many robots have published their state of each tick."""
     changed: threading.Condition = field(default_factory=threading.Condition)
 
 
@@ -164,11 +168,20 @@ class Supervisor:
                 self.view.rejected += 1
             return
         with self.view.changed:
+            previous = self.view.last_seq.get(state.robot_id, -1)
             self.view.last_seq[state.robot_id] = state.seq
             self.view.last_time_s[state.robot_id] = state.sim_time_s
             self.view.latest[state.robot_id] = state
             self.view.received_ns[state.robot_id] = time.time_ns()
-            self.view.changed.notify_all()
+            if self.lockstep and state.seq > previous:
+                # In lockstep a state's seq is its tick: count the robots done with it,
+                # and wake the clock only when the last one is.
+                count = self.view.answered.get(state.seq, 0) + 1
+                self.view.answered[state.seq] = count
+                if count >= len(self.robot_ids):
+                    self.view.changed.notify_all()
+            else:
+                self.view.changed.notify_all()
 
     def _put(self, key: str, payload: bytes) -> None:
         """Everything the supervisor says matters and is rare (or, in lockstep, is the
@@ -369,27 +382,41 @@ class Supervisor:
             self.shutdown.wait(0.01)
         return 0
 
+    def lockstep_window(self) -> int:
+        """Ticks the clock may run ahead of the slowest robot. Robots still step in order,
+        each from its leader's state of the same tick, so the result is the same; the
+        window only hides the round trips. It stays below the command lead, so a change
+        sent on time still reaches every robot before its start tick."""
+        return max(1, min(LOCKSTEP_WINDOW, int(COMMAND_LEAD_S * self.scenario.control_rate_hz) - 1))
+
     def run_lockstep(self) -> int:
         tick_s = 1.0 / self.scenario.control_rate_hz
-        for k in range(self.ticks + 1):
+        window = self.lockstep_window()
+        everyone = len(self.robot_ids)
+        for k in range(self.ticks + 1 + window):
+            done = k - window  # every robot must have answered this tick before we go on
+            if done >= 0:
+                deadline = time.monotonic() + LOCKSTEP_TICK_TIMEOUT_S
+                with self.view.changed:
+                    while self.view.answered.get(done, 0) < everyone:
+                        if self.shutdown.requested:
+                            return 0
+                        if time.monotonic() > deadline:
+                            late = [r for r in self.robot_ids
+                                    if self.view.last_seq.get(r, -1) < done]
+                            log.error("lockstep tick %d: no state from %s", done,
+                                      ", ".join(late))
+                            return 1
+                        self.view.changed.wait(0.05)
+                    self.view.answered.pop(done, None)
+            if k > self.ticks:
+                continue
             self._tick = k
             self._send_due_commands(k * tick_s)
             self._put(
                 tick_key(self.fleet),
                 TickMessage(seq=k, stamp_ns=time.time_ns(), tick=k).model_dump_json().encode(),
             )
-            deadline = time.monotonic() + LOCKSTEP_TICK_TIMEOUT_S
-            with self.view.changed:
-                while True:
-                    late = [r for r in self.robot_ids if self.view.last_seq.get(r, -1) < k]
-                    if not late:
-                        break
-                    if self.shutdown.requested:
-                        return 0
-                    if time.monotonic() > deadline:
-                        log.error("lockstep tick %d: no state from %s", k, ", ".join(late))
-                        return 1
-                    self.view.changed.wait(0.05)
         return 0
 
     def close(self) -> None:

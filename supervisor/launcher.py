@@ -103,7 +103,7 @@ def _check_listen(endpoint: str) -> None:
 class _Watch:
     """The launcher's own view of the fleet, from a zenoh client session."""
 
-    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+    def __init__(self, session: zenoh.Session, fleet: str, *, progress: bool) -> None:
         self.alive: set[str] = set()
         self.sim_time_s = 0.0
         self.errors_m: dict[str, float] = {}
@@ -111,8 +111,9 @@ class _Watch:
         self._handles = [
             session.liveliness().declare_subscriber(alive_pattern(fleet), self._on_alive,
                                                     history=True),
-            session.declare_subscriber(state_pattern(fleet), self._on_state),
         ]
+        if progress:  # parsing every state costs CPU the robots could use
+            self._handles.append(session.declare_subscriber(state_pattern(fleet), self._on_state))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -280,7 +281,7 @@ def run_fleet(opts: LaunchOptions) -> int:
         watch_config = configs.get("launcher", opts.zenoh_config)
         with open_session(client_config(opts.listen, extra_config=watch_config),
                           shutdown) as session:
-            watch = _Watch(session, scenario.name)
+            watch = _Watch(session, scenario.name, progress=not opts.quiet)
             expected = len(scenario.robots) + 2  # robots, recorder, supervisor
             all_alive_at: float | None = None
             last_line = 0.0
