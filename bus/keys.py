@@ -44,7 +44,7 @@ _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
 
 
 def _checked(name: str, what: str) -> str:
-    if not _NAME.match(name):
+    if not _NAME.fullmatch(name):
         raise ValueError(
             f"{what} {name!r}: expected 1-64 characters of letters, digits, '_', '.', '-'"
         )
@@ -123,17 +123,18 @@ class KeyInfo:
 def parse_key(key: str) -> KeyInfo | None:
     """The meaning of ``key``, or None when it is not one of a fleet's keys."""
     parts = key.split("/")
-    if len(parts) < 3 or parts[0] != ROOT or not _NAME.match(parts[1]):
+    if len(parts) < 3 or parts[0] != ROOT or not _NAME.fullmatch(parts[1]):
         return None
     fleet, rest = parts[1], parts[2:]
     if len(rest) == 3 and rest[0] == "robot" and rest[2] in ("state", "command"):
-        return KeyInfo(fleet, rest[2], rest[1]) if _NAME.match(rest[1]) else None
+        return KeyInfo(fleet, rest[2], rest[1]) if _NAME.fullmatch(rest[1]) else None
     if rest == ["scenario"]:
         return KeyInfo(fleet, "scenario")
     if len(rest) == 2 and rest[0] == "clock" and rest[1] in ("start", "tick"):
         return KeyInfo(fleet, rest[1])
     if len(rest) == 3 and rest[0] == "alive":
-        return KeyInfo(fleet, "alive", rest[2])
+        ok = _NAME.fullmatch(rest[1]) and _NAME.fullmatch(rest[2])
+        return KeyInfo(fleet, "alive", rest[2]) if ok else None
     if rest == ["supervisor", "replies"]:
         return KeyInfo(fleet, "reply")
     return None

@@ -193,7 +193,7 @@ class RobotStatus(_Wire):
     sim_time_s: Finite | None = None
     reference: ReferenceState | None = None
     position_error_m: Finite | None = None
-    rejected_messages: int = 0
+    rejected_messages: Annotated[int, Field(ge=0)] = 0
     age_s: Finite | None = None
     """Wall-clock age of the newest state the supervisor has from this robot."""
 

@@ -6,6 +6,7 @@ publish function, so pacing is testable without a network.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
@@ -60,9 +61,11 @@ class ReplayPlan:
         cls, messages: Iterable[LoggedMessage], *, rate: float = 1.0,
         topics: Sequence[str] = (), start_offset_s: float = 0.0, fleet: str | None = None,
     ) -> ReplayPlan:
-        if not rate >= 0.0 or rate == float("inf"):
-            raise ReplayError(f"--rate {rate!r}: expected a finite number >= 0 (0 = unpaced)")
-        if not start_offset_s >= 0.0:
+        if not (rate == 0.0 or 1e-6 <= rate < float("inf")):
+            raise ReplayError(
+                f"--rate {rate!r}: expected 0 (unpaced) or a finite speed factor >= 1e-6"
+            )
+        if not (start_offset_s >= 0.0 and math.isfinite(start_offset_s * 1e9)):
             raise ReplayError(f"--start-offset-s {start_offset_s!r}: expected a number >= 0")
         keep = TopicFilter(topics)
         chosen = sorted((m for m in messages if keep(m.topic)), key=lambda m: m.log_time_ns)

@@ -7,6 +7,7 @@ Section 4 setup, so ``Scenario()`` is the built-in paper scenario.
 from __future__ import annotations
 
 import math
+import reprlib
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -288,18 +289,22 @@ def _describe(error: Mapping[str, Any]) -> tuple[str, str]:
     if kind == "missing":
         return loc, "missing value"
     got = error.get("input")
-    shown = repr(got)
-    if len(shown) > 60:
-        shown = shown[:57] + "..."
+    shown = reprlib.repr(got)
     return loc, f"{msg[0].lower()}{msg[1:]} (got {shown})"
+
+
+def _one_line(text: str) -> str:
+    return text.replace("\r", "\\r").replace("\n", "\\n")
 
 
 def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     """Validate a decoded scenario mapping; raises ``ScenarioError`` naming the field."""
     try:
         return Scenario.model_validate(data)
+    except RecursionError:
+        raise ScenarioError(source, "", "nested too deeply to be a scenario") from None
     except ValidationError as exc:
-        field, problem = _describe(exc.errors()[0])
+        field, problem = (_one_line(t) for t in _describe(exc.errors()[0]))
         more = len(exc.errors()) - 1
         if more:
             problem += f" (and {more} more problem{'s' if more > 1 else ''})"
@@ -320,5 +325,7 @@ def load_scenario(path: str | Path | None) -> Scenario:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(source, "", f"invalid TOML: {exc}") from None
+        raise ScenarioError(source, "", _one_line(f"invalid TOML: {exc}")) from None
+    except RecursionError:
+        raise ScenarioError(source, "", "invalid TOML: nested too deeply") from None
     return parse_scenario(data, source)

@@ -9,6 +9,7 @@ result says so.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -102,6 +103,24 @@ class LoadedLog:
     problem: str | None
 
 
+_I64 = 2**63
+
+
+def _f(value: object) -> float:
+    """A finite float from decoded JSON, or ValueError."""
+    x = float(value)  # type: ignore[arg-type]
+    if not math.isfinite(x):
+        raise ValueError(f"non-finite number {x}")
+    return x
+
+
+def _i(value: object) -> int:
+    """An integer in [0, 2**63) from decoded JSON, or ValueError."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < _I64:
+        raise ValueError(f"expected an integer in [0, 2**63), got {value!r}")
+    return value
+
+
 _NAN3 = [np.nan] * 3
 _NAN4 = [np.nan] * 4
 
@@ -121,6 +140,9 @@ def load_series(
         count += 1
         if progress is not None and count % 50_000 == 0:
             progress(count)
+        if not (msg.log_time_ns < _I64 and msg.publish_time_ns < _I64):
+            invalid += 1  # valid MCAP (uint64) but past any clock this project writes
+            continue
         cols3 = raw.get((msg.topic, msg.schema_name))
         if cols3 is None:
             cols3 = raw[(msg.topic, msg.schema_name)] = ([], [], [])
@@ -153,18 +175,18 @@ def load_series(
             ref = d.get("reference")
             lead = d.get("leader")
             row = (
-                float(d["sim_time_s"]), int(d["seq"]), int(d["stamp_ns"]), msg.log_time_ns,
-                [float(pose["x_m"]), float(pose["y_m"]), float(pose["theta_rad"])],
-                _NAN3 if err is None else [float(err["ex_m"]), float(err["ey_m"]),
-                                           float(err["etheta_rad"])],
-                _NAN4 if ref is None else [float(ref["l_m"]), float(ref["phi_rad"]),
-                                           float(ref["dl_mps"]), float(ref["dphi_rad_s"])],
-                -1 if lead is None else int(lead["seq"]),
-                -1 if lead is None else int(lead["stamp_ns"]),
+                _f(d["sim_time_s"]), _i(d["seq"]), _i(d["stamp_ns"]), msg.log_time_ns,
+                [_f(pose["x_m"]), _f(pose["y_m"]), _f(pose["theta_rad"])],
+                _NAN3 if err is None else [_f(err["ex_m"]), _f(err["ey_m"]),
+                                           _f(err["etheta_rad"])],
+                _NAN4 if ref is None else [_f(ref["l_m"]), _f(ref["phi_rad"]),
+                                           _f(ref["dl_mps"]), _f(ref["dphi_rad_s"])],
+                -1 if lead is None else _i(lead["seq"]),
+                -1 if lead is None else _i(lead["stamp_ns"]),
                 str(d["mode"]),
                 "" if lead is None else str(lead["id"]),
             )
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, OverflowError, RecursionError):
             invalid += 1
             continue
         cols = rows.setdefault(info.name, {k: [] for k in _COLUMNS})

@@ -171,7 +171,7 @@ def _check_set(
     if need > WHEEL_MARGIN * robot.max_wheel_speed_rad_s:
         shortest = _shortest_duration(lead_twist, start, target, robot)
         hint = (f"; a duration_s of at least {math.ceil(shortest * 10) / 10:g} s would do"
-                if shortest is not None else "")
+                if shortest is not None and math.isfinite(shortest * 10) else "")
         raise RequestRejectedError(
             f"robot {req.robot!r}: the change needs about {need:.0f} rad/s at the wheels, above "
             f"{WHEEL_MARGIN:.0%} of the {robot.max_wheel_speed_rad_s:g} rad/s limit{hint}"
@@ -211,6 +211,7 @@ def plan_request(
 
 def _shape_sets(view: FleetView, req: ShapeRequest) -> list[SetRequest]:
     _finite("spacing_m", req.spacing_m)
+    _finite("duration_s", req.duration_s)
     if not req.spacing_m > 0.0:
         raise RequestRejectedError(f"spacing_m: {req.spacing_m:g} m; expected more than 0")
     roots = [rid for rid, r in view.robots.items() if r.leader is None]
@@ -224,6 +225,10 @@ def _shape_sets(view: FleetView, req: ShapeRequest) -> list[SetRequest]:
         raise RequestRejectedError(f"root {root!r}: it has no followers to arrange")
     sets = []
     for slot in shape_slots(req.shape, req.spacing_m, root, followers):
+        if not math.isfinite(slot.l_m):
+            raise RequestRejectedError(
+                f"spacing_m: {req.spacing_m:g} m puts {slot.robot_id!r} out of any range"
+            )
         if slot.l_m < view.min_separation_m:
             raise RequestRejectedError(
                 f"spacing_m: {req.spacing_m:g} m puts {slot.robot_id!r} {slot.l_m:g} m from its "
