@@ -1,7 +1,7 @@
 """Property-based fuzzing of every decoder and validator: hostile input raises only the
 project's own error for it, and whatever is accepted is clean.
 
-Tests marked ``# regression (was a bug)`` pin a failing example that a property found; they fail until the
+Tests marked ``# regression`` pin a failing example that a property found; they fail until the
 project code is fixed.
 """
 
@@ -70,7 +70,7 @@ Json = Any
 _FUZZ = settings(
     max_examples=60, deadline=None,
     # No shrinking: a failure is reported as found (and replayed from the example database
-    # on the next run), so a run stays within seconds; the # regression (was a bug) tests are the minimal cases.
+    # on the next run), so a run stays within seconds; the # regression tests are the minimal cases.
     phases=[Phase.explicit, Phase.reuse, Phase.generate],
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
@@ -426,7 +426,7 @@ def test_parse_scenario_of_a_valid_scenario_with_one_field_mutated_raises_only_s
     {"robots": [{"id": "a", "trajectory": {"kind": "x\ny"}}]},
 ], ids=["unknown-key", "trajectory-kind"])
 def test_parse_scenario_error_stays_on_one_line_when_the_input_has_a_newline(data: Json) -> None:
-    # regression (was a bug): robots/scenario.py _describe/_field_path put an unknown key and a discriminator
+    # regression: robots/scenario.py _describe/_field_path put an unknown key and a discriminator
     # tag into the message verbatim, so the "one line" ScenarioError spans two lines.
     with pytest.raises(ScenarioError) as caught:
         parse_scenario(data, _SOURCE)
@@ -434,7 +434,7 @@ def test_parse_scenario_error_stays_on_one_line_when_the_input_has_a_newline(dat
 
 
 def test_parse_scenario_of_a_deeply_nested_value_raises_scenario_error() -> None:
-    # regression (was a bug): robots/scenario.py _describe calls repr() on the whole offending input, which
+    # regression: robots/scenario.py _describe calls repr() on the whole offending input, which
     # raises RecursionError for a value nested ~1000 deep (reachable from JSON/TOML input).
     deep: list[Any] = []
     for _ in range(2_000):
@@ -508,7 +508,7 @@ def test_load_scenario_of_the_unmutated_fuzz_file_succeeds(fuzz_dir: Path) -> No
 
 
 def test_load_scenario_of_deeply_nested_arrays_raises_scenario_error(fuzz_dir: Path) -> None:
-    # regression (was a bug): robots/scenario.py load_scenario catches only TOMLDecodeError from tomllib.loads,
+    # regression: robots/scenario.py load_scenario catches only TOMLDecodeError from tomllib.loads,
     # which raises RecursionError for arrays nested ~500 deep (a 1 kB file).
     path = fuzz_dir / "deep.toml"
     path.write_text("duration_s = " + "[" * 1_000 + "]" * 1_000 + "\n", encoding="utf-8")
@@ -664,7 +664,7 @@ def _chain_view() -> FleetView:
 def test_plan_request_rejects_a_shape_whose_slots_overflow(
     request_: ShapeRequest,
 ) -> None:
-    # regression (was a bug): supervisor/validation.py _shape_sets builds SetRequest(l_m=rank * spacing_m)
+    # regression: supervisor/validation.py _shape_sets builds SetRequest(l_m=rank * spacing_m)
     # (line) or spacing_m * sqrt(2) (diamond); with a finite spacing near 1e308 that is inf
     # and pydantic's ValidationError escapes plan_request (the coordinator's _on_request
     # then never replies). Check each slot's l_m with math.isfinite before building it.
@@ -673,7 +673,7 @@ def test_plan_request_rejects_a_shape_whose_slots_overflow(
 
 
 def test_plan_request_rejects_a_huge_distance_with_a_reason() -> None:
-    # regression (was a bug): supervisor/validation.py _check_set: for l_m=1e308 the wheel check fails and the
+    # regression: supervisor/validation.py _check_set: for l_m=1e308 the wheel check fails and the
     # hint computes math.ceil(shortest * 10) with shortest = inf: OverflowError escapes.
     # Only give the hint when math.isfinite(shortest).
     with pytest.raises(RequestRejectedError):
@@ -682,7 +682,7 @@ def test_plan_request_rejects_a_huge_distance_with_a_reason() -> None:
 
 @pytest.mark.parametrize("duration_s", [math.nan, math.inf, -math.inf])
 def test_plan_request_rejects_a_non_finite_shape_duration(duration_s: float) -> None:
-    # regression (was a bug): supervisor/validation.py _shape_sets never checks duration_s and passes it to
+    # regression: supervisor/validation.py _shape_sets never checks duration_s and passes it to
     # SetRequest(...), whose ValidationError escapes instead of RequestRejectedError (only
     # reachable past pydantic, e.g. model_construct; cheap to guard with _finite()).
     request = ShapeRequest.model_construct(kind="shape", shape="line", spacing_m=0.3,
@@ -754,7 +754,7 @@ def test_key_builders_raise_value_error_or_accept_only_valid_names(
 def test_key_builders_reject_a_name_with_a_trailing_newline(
     builder: Callable[[str, str], str],
 ) -> None:
-    # regression (was a bug): bus/keys.py _NAME is matched with re.match and ends in '$', which also matches
+    # regression: bus/keys.py _NAME is matched with re.match and ends in '$', which also matches
     # before a trailing '\n': state_key("f", "a\n") builds 'formation/f/robot/a\n/state'
     # although the wire's Name rejects "a\n". Use _NAME.fullmatch (or '\Z').
     with pytest.raises(ValueError):
@@ -768,7 +768,7 @@ def test_key_builders_reject_a_name_with_a_trailing_newline(
     "formation/f/alive/robot/not a name",
 ])
 def test_parse_key_returns_none_for_a_key_with_an_invalid_name(key: str) -> None:
-    # regression (was a bug): bus/keys.py parse_key: '$' in _NAME matches before a trailing newline, and the
+    # regression: bus/keys.py parse_key: '$' in _NAME matches before a trailing newline, and the
     # name of an alive/<role>/<name> key (and its role) is not checked at all.
     assert parse_key(key) is None
 
@@ -820,7 +820,7 @@ def test_replay_plan_build_raises_only_replay_error(
 def test_replay_plan_build_rejects_an_offset_too_large_to_count_in_nanoseconds(
     start_offset_s: float,
 ) -> None:
-    # regression (was a bug): bus/replay.py ReplayPlan.build checks only `start_offset_s >= 0.0`, then
+    # regression: bus/replay.py ReplayPlan.build checks only `start_offset_s >= 0.0`, then
     # round(start_offset_s * 1e9) raises OverflowError for inf (e.g. --start-offset-s inf)
     # or anything above ~1.8e299. Require math.isfinite(start_offset_s * 1e9).
     with pytest.raises(ReplayError):
@@ -977,7 +977,7 @@ def _state_text(**changes: str) -> bytes:
 def test_load_series_counts_a_state_with_out_of_range_integers_as_invalid(
     fuzz_dir: Path, payload: bytes, log_time_ns: int
 ) -> None:
-    # regression (was a bug): supervisor/log_series.py load_series: int(d["seq"]) of Infinity/1e400 raises
+    # regression: supervisor/log_series.py load_series: int(d["seq"]) of Infinity/1e400 raises
     # OverflowError, which the `except (ValueError, KeyError, TypeError)` misses; integers
     # of 2**63 and more (in the JSON, or an MCAP log_time, a uint64) pass that try and then
     # np.asarray(..., dtype=np.int64) raises OverflowError. Catch OverflowError in the row
@@ -993,7 +993,7 @@ def test_load_series_counts_a_state_with_out_of_range_integers_as_invalid(
 
 
 def test_load_series_counts_a_deeply_nested_state_as_invalid(fuzz_dir: Path) -> None:
-    # regression (was a bug): supervisor/log_series.py load_series: json.loads(msg.data) raises RecursionError
+    # regression: supervisor/log_series.py load_series: json.loads(msg.data) raises RecursionError
     # for a state payload nested ~5000 deep, which `except (ValueError, KeyError,
     # TypeError)` misses. Catch RecursionError there too (or decode with decode()).
     path = fuzz_dir / "deep.mcap"
