@@ -12,14 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from bus.messages import (
-    ErrorState,
     LeaderStamp,
-    Pose2D,
-    ReferenceState,
     RobotMode,
     RobotState,
-    Twist2D,
-    WheelSpeeds,
 )
 from robots.controller import follower_command
 from robots.fleet import RobotSpec
@@ -116,21 +111,25 @@ def make_state(
     """The RobotState message for ``pose`` ``(3,)`` at ``t_s`` and the decision taken."""
     ref = decision.reference
     err = decision.error
-    return RobotState(
-        robot_id=robot_id,
-        seq=seq,
-        stamp_ns=stamp_ns,
-        sim_time_s=t_s,
-        mode=decision.mode,
-        pose=Pose2D(x_m=float(pose[0]), y_m=float(pose[1]), theta_rad=float(pose[2])),
-        twist=Twist2D(v_mps=decision.v_mps, omega_rad_s=decision.omega_rad_s),
-        wheels=WheelSpeeds(left_rad_s=decision.left_rad_s, right_rad_s=decision.right_rad_s),
-        saturated=decision.saturated,
-        leader=decision.leader,
-        reference=None if ref is None else ReferenceState(
-            l_m=float(ref.l_m), phi_rad=math.remainder(float(ref.phi_rad), math.tau),
-            dl_mps=float(ref.dl_mps), dphi_rad_s=float(ref.dphi_rad_s),
-        ),
-        error=None if err is None else ErrorState(ex_m=err[0], ey_m=err[1], etheta_rad=err[2]),
-        rejected_messages=rejected_messages,
-    )
+    lead = decision.leader
+    # One validation of the whole nested message: pydantic-core does it in a single pass,
+    # about twice as fast as building each nested model.
+    return RobotState.model_validate({
+        "robot_id": robot_id,
+        "seq": seq,
+        "stamp_ns": stamp_ns,
+        "sim_time_s": t_s,
+        "mode": decision.mode,
+        "pose": {"x_m": float(pose[0]), "y_m": float(pose[1]), "theta_rad": float(pose[2])},
+        "twist": {"v_mps": decision.v_mps, "omega_rad_s": decision.omega_rad_s},
+        "wheels": {"left_rad_s": decision.left_rad_s, "right_rad_s": decision.right_rad_s},
+        "saturated": decision.saturated,
+        "leader": None if lead is None else {"id": lead.id, "seq": lead.seq,
+                                             "stamp_ns": lead.stamp_ns},
+        "reference": None if ref is None else {
+            "l_m": float(ref.l_m), "phi_rad": math.remainder(float(ref.phi_rad), math.tau),
+            "dl_mps": float(ref.dl_mps), "dphi_rad_s": float(ref.dphi_rad_s)},
+        "error": None if err is None else {"ex_m": err[0], "ey_m": err[1],
+                                           "etheta_rad": err[2]},
+        "rejected_messages": rejected_messages,
+    })

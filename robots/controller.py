@@ -17,14 +17,19 @@ from robots.angles import wrap_angle
 from robots.plant import DriveGeometry, saturate_wheels, twist_to_wheels, wheels_to_twist
 from robots.reference import ReferenceSample
 
+FloatOrArray = float | NDArray[np.float64]
+
 __all__ = [
     "FollowerCommand",
     "FormationError",
+    "LawTerms",
     "follower_command",
     "formation_error",
     "formation_twist",
+    "law_terms",
     "place_follower",
     "relative_position",
+    "twist_from_terms",
 ]
 
 Array = NDArray[np.float64]
@@ -78,6 +83,57 @@ def formation_error(
     )
 
 
+@dataclass(frozen=True)
+class LawTerms:
+    """The law with the leader's twist factored out: P = a1 + v_i + w_i b1 and
+    Q = a2 + w_i b2, where a1 = k1 e^x + dl*^x/dt, b1 = e^y - l*^y, a2 = k2 e^y + dl*^y/dt,
+    b2 = l*^x - e^x. Everything here depends on poses and the reference only, so a whole
+    fleet's terms are computed at once and only the cheap rest follows the chain."""
+
+    a1: Array
+    b1: Array
+    a2: Array
+    b2: Array
+    cos_e: Array
+    sin_e: Array
+    lookahead_m: Array
+    error: FormationError
+
+
+def law_terms(
+    follower_pose: Array,
+    leader_pose: Array,
+    reference: ReferenceSample,
+    gains_per_s: tuple[ArrayLike, ArrayLike],
+    lookahead_m: ArrayLike,
+) -> LawTerms:
+    """The parts of the law that do not depend on the leader's twist (see ``LawTerms``)."""
+    k1 = np.asarray(gains_per_s[0], dtype=np.float64)
+    k2 = np.asarray(gains_per_s[1], dtype=np.float64)
+    d = np.asarray(lookahead_m, dtype=np.float64)
+    err = formation_error(follower_pose, leader_pose, reference, d)
+    cphi, sphi = np.cos(reference.phi_rad), np.sin(reference.phi_rad)
+    lsx, lsy = reference.l_m * cphi, reference.l_m * sphi
+    dlsx = reference.dl_mps * cphi - reference.l_m * reference.dphi_rad_s * sphi
+    dlsy = reference.dl_mps * sphi + reference.l_m * reference.dphi_rad_s * cphi
+    return LawTerms(
+        a1=k1 * err.ex_m + dlsx, b1=err.ey_m - lsy, a2=k2 * err.ey_m + dlsy, b2=lsx - err.ex_m,
+        cos_e=np.cos(err.etheta_rad), sin_e=np.sin(err.etheta_rad), lookahead_m=d, error=err,
+    )
+
+
+def twist_from_terms(
+    a1: FloatOrArray, b1: FloatOrArray, a2: FloatOrArray, b2: FloatOrArray,
+    cos_e: FloatOrArray, sin_e: FloatOrArray, lookahead_m: FloatOrArray,
+    leader_v_mps: FloatOrArray, leader_omega_rad_s: FloatOrArray,
+) -> tuple[FloatOrArray, FloatOrArray]:
+    """(v_j, w_j) from the terms and the leader's twist; plain arithmetic, so it runs on
+    floats as well as on arrays."""
+    p = a1 + leader_v_mps + leader_omega_rad_s * b1
+    q = a2 + leader_omega_rad_s * b2
+    return p * cos_e + q * sin_e, (-p * sin_e + q * cos_e) / lookahead_m
+
+
 def formation_twist(
     follower_pose: Array,
     leader_pose: Array,
@@ -93,22 +149,13 @@ def formation_twist(
     f1 = dl*^x/dt + v_i - w_i l*^y, f2 = dl*^y/dt + w_i l*^x; then
     v_j = P cos e^theta + Q sin e^theta, w_j = (-P sin e^theta + Q cos e^theta)/d.
     """
-    k1 = np.asarray(gains_per_s[0], dtype=np.float64)
-    k2 = np.asarray(gains_per_s[1], dtype=np.float64)
-    d = np.asarray(lookahead_m, dtype=np.float64)
-    vi = np.asarray(leader_v_mps, dtype=np.float64)
-    wi = np.asarray(leader_omega_rad_s, dtype=np.float64)
-    err = formation_error(follower_pose, leader_pose, reference, d)
-    cphi, sphi = np.cos(reference.phi_rad), np.sin(reference.phi_rad)
-    lsx, lsy = reference.l_m * cphi, reference.l_m * sphi
-    dlsx = reference.dl_mps * cphi - reference.l_m * reference.dphi_rad_s * sphi
-    dlsy = reference.dl_mps * sphi + reference.l_m * reference.dphi_rad_s * cphi
-    f1 = dlsx + vi - wi * lsy
-    f2 = dlsy + wi * lsx
-    p = k1 * err.ex_m + wi * err.ey_m + f1
-    q = k2 * err.ey_m - wi * err.ex_m + f2
-    ce, se = np.cos(err.etheta_rad), np.sin(err.etheta_rad)
-    return p * ce + q * se, (-p * se + q * ce) / d, err
+    t = law_terms(follower_pose, leader_pose, reference, gains_per_s, lookahead_m)
+    v, w = twist_from_terms(
+        t.a1, t.b1, t.a2, t.b2, t.cos_e, t.sin_e, t.lookahead_m,
+        np.asarray(leader_v_mps, dtype=np.float64),
+        np.asarray(leader_omega_rad_s, dtype=np.float64),
+    )
+    return np.asarray(v), np.asarray(w), t.error
 
 
 def follower_command(

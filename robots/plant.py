@@ -19,6 +19,7 @@ __all__ = [
     "DriveGeometry",
     "Wheels",
     "integrate_pose",
+    "limit_twist",
     "pose_rate",
     "saturate_wheels",
     "twist_to_wheels",
@@ -83,6 +84,25 @@ def saturate_wheels(
     saturated = peak > limit
     scale = np.where(saturated, limit / np.where(saturated, peak, 1.0), 1.0)
     return Wheels(left * scale, right * scale, saturated)
+
+
+def limit_twist(
+    v_mps: float, omega_rad_s: float, geometry: DriveGeometry
+) -> tuple[float, float, float, float, bool]:
+    """One robot's ``twist_to_wheels``, ``saturate_wheels`` and ``wheels_to_twist`` in plain
+    floats, for the simulator's inner loop (equal to the array versions; tested).
+
+    Returns (v_mps, omega_rad_s, left_rad_s, right_rad_s, saturated) after the limit.
+    """
+    r, half, limit = geometry.wheel_radius_m, geometry.half_axle_m, geometry.max_wheel_speed_rad_s
+    left = (v_mps - half * omega_rad_s) / r
+    right = (v_mps + half * omega_rad_s) / r
+    peak = max(abs(left), abs(right))
+    if peak <= limit:
+        return v_mps, omega_rad_s, left, right, False
+    scale = limit / peak
+    left, right = left * scale, right * scale
+    return r * (right + left) / 2.0, r * (right - left) / (2.0 * half), left, right, True
 
 
 def pose_rate(pose: Array, v_mps: ArrayLike, omega_rad_s: ArrayLike) -> Array:

@@ -19,16 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robots.angles import wrap_angle
-from robots.controller import follower_command
+from robots.controller import law_terms, twist_from_terms
 from robots.fleet import RobotSpec, build_fleet, depth_levels
-from robots.plant import (
-    DriveGeometry,
-    integrate_pose,
-    pose_rate,
-    saturate_wheels,
-    twist_to_wheels,
-    wheels_to_twist,
-)
+from robots.plant import integrate_pose, limit_twist, pose_rate
 from robots.reference import stack_samples
 from robots.scenario import Scenario
 
@@ -77,70 +70,59 @@ class Trace:
 
 
 class _Fleet:
-    """Batched view of the specs: per depth level, index arrays and stacked parameters."""
+    """The fleet in the order the law needs: leaders first, every follower after its
+    leader, with per-robot parameters gathered into arrays once."""
 
     def __init__(self, specs: dict[str, RobotSpec]) -> None:
         self.specs = list(specs.values())
         self.ids = [s.robot_id for s in self.specs]
         pos = {rid: i for i, rid in enumerate(self.ids)}
-        self.levels = []
-        for level in depth_levels(specs):
-            idx = np.array([pos[r] for r in level], dtype=np.intp)
-            members = [specs[r] for r in level]
-            lead = np.array(
-                [pos[m.leader_id] if m.leader_id is not None else -1 for m in members],
-                dtype=np.intp,
-            )
-            geometry = DriveGeometry(
-                np.array([m.geometry.wheel_radius_m for m in members]),  # type: ignore[arg-type]
-                np.array([m.geometry.half_axle_m for m in members]),  # type: ignore[arg-type]
-                np.array([m.geometry.max_wheel_speed_rad_s for m in members]),  # type: ignore[arg-type]
-            )
-            gains = (
-                np.array([m.gains_per_s[0] for m in members]),
-                np.array([m.gains_per_s[1] for m in members]),
-            )
-            lookahead = np.array([m.lookahead_m for m in members])
-            self.levels.append((idx, lead, members, geometry, gains, lookahead))
+        order = [specs[r] for level in depth_levels(specs) for r in level]
+        self.leaders = [(pos[m.robot_id], m) for m in order if m.leader_id is None]
+        followers = [m for m in order if m.leader_id is not None]
+        self.followers = followers
+        self.f_idx = np.array([pos[m.robot_id] for m in followers], dtype=np.intp)
+        self.l_idx = np.array([pos[m.leader_id] for m in followers  # type: ignore[index]
+                               ], dtype=np.intp)
+        self.f_pairs = list(zip(self.f_idx.tolist(), self.l_idx.tolist(), strict=True))
+        self.gains = (np.array([m.gains_per_s[0] for m in followers]),
+                      np.array([m.gains_per_s[1] for m in followers]))
+        self.lookahead = np.array([m.lookahead_m for m in followers])
 
     def command(self, pose: Array, t_s: float) -> FleetCommand:
+        """Every robot's command at ``t_s`` for the poses ``(n, 3)``: the terms of the law
+        for all followers at once, then down the chains in plain floats."""
         n = len(self.ids)
-        v = np.zeros(n)
-        w = np.zeros(n)
-        left = np.zeros(n)
-        right = np.zeros(n)
-        sat = np.zeros(n, dtype=bool)
+        v = [0.0] * n
+        w = [0.0] * n
+        left = [0.0] * n
+        right = [0.0] * n
+        sat = [False] * n
+        for i, m in self.leaders:
+            pv, pw = m.plan.twist_at(t_s)
+            v[i], w[i], left[i], right[i], sat[i] = limit_twist(pv, pw, m.geometry)
         ref = np.full((n, 4), np.nan)
         err = np.full((n, 3), np.nan)
-        for depth, (idx, lead, members, geometry, gains, lookahead) in enumerate(self.levels):
-            if depth == 0:
-                planned = np.array([m.plan.twist_at(t_s) for m in members]).reshape(-1, 2)
-                lw, rw = twist_to_wheels(
-                    planned[:, 0], planned[:, 1], geometry.wheel_radius_m, geometry.half_axle_m
+        if self.followers:
+            samples = [m.reference.sample(t_s) for m in self.followers]  # type: ignore[union-attr]
+            sample = stack_samples(samples)
+            terms = law_terms(pose[self.f_idx], pose[self.l_idx], sample, self.gains,
+                              self.lookahead)
+            columns = zip(terms.a1.tolist(), terms.b1.tolist(), terms.a2.tolist(),
+                          terms.b2.tolist(), terms.cos_e.tolist(), terms.sin_e.tolist(),
+                          self.lookahead.tolist(), self.f_pairs, self.followers, strict=True)
+            for a1, b1, a2, b2, ce, se, d, (i, lead), m in columns:
+                fv, fw = twist_from_terms(a1, b1, a2, b2, ce, se, d, v[lead], w[lead])
+                v[i], w[i], left[i], right[i], sat[i] = limit_twist(
+                    float(fv), float(fw), m.geometry
                 )
-                wheels = saturate_wheels(lw, rw, geometry.max_wheel_speed_rad_s)
-                vl, wl = wheels_to_twist(
-                    wheels.left_rad_s, wheels.right_rad_s, geometry.wheel_radius_m,
-                    geometry.half_axle_m,
-                )
-                v[idx], w[idx] = vl, wl
-                left[idx], right[idx], sat[idx] = (
-                    wheels.left_rad_s, wheels.right_rad_s, wheels.saturated,
-                )
-                continue
-            sample = stack_samples([m.reference.sample(t_s) for m in members])  # type: ignore[union-attr]
-            cmd = follower_command(
-                pose[idx], pose[lead], v[lead], w[lead], sample, gains, lookahead, geometry
+            ref[self.f_idx] = np.column_stack(
+                [sample.l_m, sample.phi_rad, sample.dl_mps, sample.dphi_rad_s]
             )
-            v[idx], w[idx] = cmd.v_mps, cmd.omega_rad_s
-            left[idx], right[idx], sat[idx] = cmd.left_rad_s, cmd.right_rad_s, cmd.saturated
-            ref[idx] = np.stack(
-                [sample.l_m, sample.phi_rad, sample.dl_mps, sample.dphi_rad_s], axis=-1
-            )
-            err[idx] = np.stack(
-                [cmd.error.ex_m, cmd.error.ey_m, cmd.error.etheta_rad], axis=-1
-            )
-        return FleetCommand(v, w, left, right, sat, ref, err)
+            e = terms.error
+            err[self.f_idx] = np.column_stack([e.ex_m, e.ey_m, e.etheta_rad])
+        return FleetCommand(np.array(v), np.array(w), np.array(left), np.array(right),
+                            np.array(sat, dtype=bool), ref, err)
 
 
 def simulate(

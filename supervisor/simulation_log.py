@@ -2,25 +2,27 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from bus.keys import scenario_key, state_key
 from bus.messages import (
-    ErrorState,
-    LeaderStamp,
-    Pose2D,
-    ReferenceState,
     RobotState,
     ScenarioMessage,
-    Twist2D,
-    WheelSpeeds,
 )
 from bus.recording import LogWriter
+from robots.errors import FormationError
 from robots.scenario import Scenario
 from robots.simulation import Trace
 
-__all__ = ["SIM_EPOCH_NS", "write_trace"]
+__all__ = ["SIM_EPOCH_NS", "SimulationError", "write_trace"]
+
+
+class SimulationError(FormationError, ArithmeticError):
+    """A simulation whose numbers cannot be recorded (NaN or infinite values)."""
 
 SIM_EPOCH_NS = 0
 """log_time and publish_time of a simulated message are this epoch plus its sim time."""
@@ -38,6 +40,17 @@ def write_trace(
     progress: Callable[[int, int], None] | None = None,
 ) -> int:
     """Write every robot's state at every tick of ``trace``; returns the message count."""
+    followers = [i for i, lead in enumerate(trace.leader_ids) if lead is not None]
+    checked = [trace.pose, trace.twist, trace.wheels, trace.reference[:, followers],
+               trace.error[:, followers]]
+    for name, values in zip(("pose", "twist", "wheels", "reference", "error"), checked,
+                            strict=True):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            k = int(np.argwhere(bad)[0][0])
+            raise SimulationError(
+                f"the simulation produced a non-finite {name} at t = {trace.time_s[k]:g} s"
+            )
     index = {rid: i for i, rid in enumerate(trace.robot_ids)}
     topics = [state_key(fleet, rid) for rid in trace.robot_ids]
     ticks = len(trace.time_s)
@@ -62,25 +75,27 @@ def write_trace(
             for i, rid in enumerate(trace.robot_ids):
                 p, tw, wh = pose[k][i], twist[k][i], wheels[k][i]
                 lead = leaders[i]
-                state = RobotState(
-                    robot_id=rid,
-                    seq=k,
-                    stamp_ns=stamp,
-                    sim_time_s=times[k],
-                    mode="leading" if lead is None else "tracking",
-                    pose=Pose2D(x_m=p[0], y_m=p[1], theta_rad=p[2]),
-                    twist=Twist2D(v_mps=tw[0], omega_rad_s=tw[1]),
-                    wheels=WheelSpeeds(left_rad_s=wh[0], right_rad_s=wh[1]),
-                    saturated=saturated[k][i],
-                    leader=None if lead is None else LeaderStamp(id=lead[0], seq=k, stamp_ns=stamp),
-                    reference=None if lead is None else ReferenceState(
-                        l_m=reference[k][i][0], phi_rad=reference[k][i][1],
-                        dl_mps=reference[k][i][2], dphi_rad_s=reference[k][i][3],
-                    ),
-                    error=None if lead is None else ErrorState(
-                        ex_m=error[k][i][0], ey_m=error[k][i][1], etheta_rad=error[k][i][2]
-                    ),
-                )
+                ref, err = reference[k][i], error[k][i]
+                # One validation call for the whole nested message is about twice as fast
+                # as building each nested model (pydantic-core does it in one pass).
+                state = RobotState.model_validate({
+                    "robot_id": rid,
+                    "seq": k,
+                    "stamp_ns": stamp,
+                    "sim_time_s": times[k],
+                    "mode": "leading" if lead is None else "tracking",
+                    "pose": {"x_m": p[0], "y_m": p[1], "theta_rad": p[2]},
+                    "twist": {"v_mps": tw[0], "omega_rad_s": tw[1]},
+                    "wheels": {"left_rad_s": wh[0], "right_rad_s": wh[1]},
+                    "saturated": saturated[k][i],
+                    "leader": None if lead is None else {
+                        "id": lead[0], "seq": k, "stamp_ns": stamp},
+                    "reference": None if lead is None else {
+                        "l_m": ref[0], "phi_rad": math.remainder(ref[1], math.tau),
+                        "dl_mps": ref[2], "dphi_rad_s": ref[3]},
+                    "error": None if lead is None else {
+                        "ex_m": err[0], "ey_m": err[1], "etheta_rad": err[2]},
+                })
                 log.write(topics[i], state, log_time_ns=stamp)
             if progress is not None and k % 50 == 0:
                 progress(k, ticks)

@@ -1,0 +1,46 @@
+"""The float fast paths used in the simulator's inner loop equal the array versions."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from robots.controller import formation_twist, law_terms, twist_from_terms
+from robots.plant import (
+    DriveGeometry,
+    limit_twist,
+    saturate_wheels,
+    twist_to_wheels,
+    wheels_to_twist,
+)
+from robots.reference import ReferenceSample
+
+speed = st.floats(-3.0, 3.0)
+
+
+@given(v=speed, w=st.floats(-60.0, 60.0), limit=st.floats(1.0, 200.0))
+def test_limit_twist_equals_the_array_wheel_mapping_and_limit(v: float, w: float,
+                                                              limit: float) -> None:
+    g = DriveGeometry(0.01, 0.03, limit)
+    fv, fw, fl, fr, fsat = limit_twist(v, w, g)
+    left, right = twist_to_wheels(np.array([v]), np.array([w]), 0.01, 0.03)
+    wheels = saturate_wheels(left, right, limit)
+    av, aw = wheels_to_twist(wheels.left_rad_s, wheels.right_rad_s, 0.01, 0.03)
+    np.testing.assert_allclose([fv, fw, fl, fr], [av[0], aw[0], wheels.left_rad_s[0],
+                                                  wheels.right_rad_s[0]], rtol=1e-12,
+                               atol=1e-12)
+    assert fsat == bool(wheels.saturated[0])
+    assert max(abs(fl), abs(fr)) <= limit * (1 + 1e-12)
+
+
+@given(st.lists(st.floats(-2.0, 2.0), min_size=12, max_size=12))
+def test_the_factored_law_on_floats_equals_the_law_on_arrays(x: list[float]) -> None:
+    follower = np.array([x[0], x[1], x[2]])
+    leader = np.array([x[3], x[4], x[5]])
+    ref = ReferenceSample(0.2 + abs(x[6]), x[7], x[8], x[9])
+    v, w, _ = formation_twist(follower, leader, x[10], x[11], ref, (1.3, 0.7), 0.04)
+    t = law_terms(follower, leader, ref, (1.3, 0.7), 0.04)
+    fv, fw = twist_from_terms(float(t.a1), float(t.b1), float(t.a2), float(t.b2),
+                              float(t.cos_e), float(t.sin_e), 0.04, x[10], x[11])
+    np.testing.assert_allclose([fv, fw], [float(v), float(w)], rtol=1e-12, atol=1e-12)
