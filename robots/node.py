@@ -366,7 +366,11 @@ class RobotNode:
                 self._deliver(state, released_ns)
             leader = self.inbox.latest.get(self.leader_id)
             received = self.inbox.received_ns.get(self.leader_id, 0)
-        return leader, leader is not None and now_ns - received <= timeout_ns
+        # Fresh means recently received *and* recently stamped: a backlog that arrives in a
+        # burst after a network cut is old news however new its arrival.
+        fresh = (leader is not None and now_ns - received <= timeout_ns
+                 and now_ns - leader.stamp_ns <= timeout_ns)
+        return leader, fresh
 
     def _run_realtime(self, start: StartMessage, ticks: int) -> int:
         with self.inbox.changed:

@@ -23,6 +23,7 @@ HERE = Path(__file__).resolve().parent
 def _toml(base: dict, delay_ms: float, predict: bool) -> str:  # type: ignore[type-arg]
     lines = [f'name = "{base["name"]}"', f"duration_s = {base['duration_s']}",
              f"predict_leader = {'true' if predict else 'false'}",
+             f"leader_timeout_s = {max(0.5, 3 * delay_ms / 1000)}",
              f"[robot]\ngains = {base['robot']['gains']}",
              f"[network]\ndelay_ms = {delay_ms}\njitter_ms = {base['network']['jitter_ms']}\n"
              f"loss = {base['network']['loss']}\nseed = {base['network']['seed']}"]

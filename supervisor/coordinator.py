@@ -146,6 +146,8 @@ class Supervisor:
         with self.view.changed:
             members = self.view.alive.setdefault(role, set())
             if sample.kind == zenoh.SampleKind.PUT:
+                if role == "robot" and info.name in self.view.latest and info.name not in members:
+                    log.info("%s %s is back", role, info.name)
                 members.add(info.name)
             else:
                 members.discard(info.name)

@@ -18,6 +18,7 @@ LIVE = """
 name = "{name}"
 duration_s = 4.0
 predict_leader = false
+leader_timeout_s = 0.5
 [robot]
 gains = [1.5, 1.5]
 [network]
