@@ -35,6 +35,9 @@ QUICK_ARGS: dict[str, list[str]] = {
     "bench_latency": ["--duration-s", "6", "--rounds", "2"],
     "bench_lockstep": ["--robots", "2,10,50", "--ticks", "150"],
     "bench_realtime": ["--robots", "10", "--duration-s", "5", "--floor-s", "2"],
+    "bench_recorder": ["--rates", "20000", "--duration-s", "2"],
+    "bench_analyze": ["--ticks", "5000"],
+    "bench_memory": ["--robots", "5", "--duration-s", "3"],
 }
 """Small sizes per script for ``--quick``; a script not listed runs with its defaults."""
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.keys import parse_key
+from bus.keys import KeyInfo, parse_key
 from bus.messages import FormationCommand, StartMessage
 from bus.recording import LogReader
 from robots.controller import formation_error
@@ -104,25 +105,30 @@ class LoadedLog:
 
 
 _I64 = 2**63
+_NAN3 = (math.nan,) * 3
+_NAN4 = (math.nan,) * 4
+_FLOATS = 11  # sim_time, pose (3), error (3), reference (4)
+_INTS = 5  # seq, stamp_ns, log_time_ns, leader seq, leader stamp_ns
 
 
-def _f(value: object) -> float:
-    """A finite float from decoded JSON, or ValueError."""
-    x = float(value)  # type: ignore[arg-type]
-    if not math.isfinite(x):
-        raise ValueError(f"non-finite number {x}")
-    return x
-
-
-def _i(value: object) -> int:
+def _int(value: object) -> int:
     """An integer in [0, 2**63) from decoded JSON, or ValueError."""
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < _I64:
+    if type(value) is not int or not 0 <= value < _I64:
         raise ValueError(f"expected an integer in [0, 2**63), got {value!r}")
     return value
 
 
-_NAN3 = [np.nan] * 3
-_NAN4 = [np.nan] * 4
+@dataclass
+class _Columns:
+    """One robot's states as flat typed buffers: one ``extend`` per state, turned into
+    numpy arrays without copying at the end (far cheaper than lists of lists)."""
+
+    topic: str
+    floats: array[float] = field(default_factory=lambda: array("d"))
+    ints: array[int] = field(default_factory=lambda: array("q"))
+    modes: list[str] = field(default_factory=list)
+    leaders: list[str] = field(default_factory=list)
+    leader_id: str | None = None
 
 
 def load_series(
@@ -130,12 +136,13 @@ def load_series(
 ) -> LoadedLog:
     """Read every robot state of the recording at ``path`` into per-robot arrays."""
     reader = LogReader(path)
-    rows: dict[str, dict[str, list[object]]] = {}
-    meta: dict[str, tuple[str, str | None]] = {}
+    robots_cols: dict[str, _Columns] = {}
     raw: dict[tuple[str, str], tuple[list[int], list[int], list[int]]] = {}
+    keys: dict[str, KeyInfo | None] = {}
     commands: list[FormationCommand] = []
     start: StartMessage | None = None
     count = invalid = 0
+    isfinite = math.isfinite
     for msg in reader.messages():
         count += 1
         if progress is not None and count % 50_000 == 0:
@@ -152,8 +159,11 @@ def load_series(
         if not msg.schema_name:  # bytes the recorder kept raw because they did not validate
             invalid += 1
             continue
-        info = parse_key(msg.topic)
-        if info is not None and info.kind in ("command", "start") and msg.schema_name:
+        if msg.topic in keys:
+            info = keys[msg.topic]
+        else:
+            info = keys[msg.topic] = parse_key(msg.topic)
+        if info is not None and info.kind in ("command", "start"):
             try:
                 decoded = msg.decoded()
             except FormationError:
@@ -174,44 +184,55 @@ def load_series(
             err = d.get("error")
             ref = d.get("reference")
             lead = d.get("leader")
-            row = (
-                _f(d["sim_time_s"]), _i(d["seq"]), _i(d["stamp_ns"]), msg.log_time_ns,
-                [_f(pose["x_m"]), _f(pose["y_m"]), _f(pose["theta_rad"])],
-                _NAN3 if err is None else [_f(err["ex_m"]), _f(err["ey_m"]),
-                                           _f(err["etheta_rad"])],
-                _NAN4 if ref is None else [_f(ref["l_m"]), _f(ref["phi_rad"]),
-                                           _f(ref["dl_mps"]), _f(ref["dphi_rad_s"])],
-                -1 if lead is None else _i(lead["seq"]),
-                -1 if lead is None else _i(lead["stamp_ns"]),
-                str(d["mode"]),
-                "" if lead is None else str(lead["id"]),
+            values = (
+                float(d["sim_time_s"]), float(pose["x_m"]), float(pose["y_m"]),
+                float(pose["theta_rad"]),
+                *(_NAN3 if err is None else (float(err["ex_m"]), float(err["ey_m"]),
+                                             float(err["etheta_rad"]))),
+                *(_NAN4 if ref is None else (float(ref["l_m"]), float(ref["phi_rad"]),
+                                             float(ref["dl_mps"]), float(ref["dphi_rad_s"]))),
             )
+            # One sum finds any NaN or infinity among the values that are present.
+            present = values[:4] + (values[4:7] if err is not None else ()) + (
+                values[7:] if ref is not None else ())
+            if not isfinite(sum(present)):
+                raise ValueError("non-finite number")
+            ints = (_int(d["seq"]), _int(d["stamp_ns"]), msg.log_time_ns,
+                    -1 if lead is None else _int(lead["seq"]),
+                    -1 if lead is None else _int(lead["stamp_ns"]))
+            mode = str(d["mode"])
+            leader = "" if lead is None else str(lead["id"])
         except (ValueError, KeyError, TypeError, OverflowError, RecursionError):
             invalid += 1
             continue
-        cols = rows.setdefault(info.name, {k: [] for k in _COLUMNS})
-        for key, value in zip(_COLUMNS, row, strict=True):
-            cols[key].append(value)
-        if lead is not None or info.name not in meta:
-            meta[info.name] = (msg.topic, None if lead is None else str(lead["id"]))
+        cols = robots_cols.get(info.name)
+        if cols is None:
+            cols = robots_cols[info.name] = _Columns(msg.topic)
+        cols.floats.extend(values)
+        cols.ints.extend(ints)
+        cols.modes.append(mode)
+        cols.leaders.append(leader)
+        if leader:
+            cols.leader_id = leader
     robots = {}
-    for rid, cols in rows.items():
-        topic, leader = meta[rid]
+    for rid, cols in robots_cols.items():
+        f = np.frombuffer(cols.floats, dtype=np.float64).reshape(-1, _FLOATS)
+        n = np.frombuffer(cols.ints, dtype=np.int64).reshape(-1, _INTS)
         robots[rid] = RobotSeries(
             robot_id=rid,
-            topic=topic,
-            leader_id=leader,
-            sim_time_s=np.asarray(cols["sim_time_s"], dtype=np.float64),
-            seq=np.asarray(cols["seq"], dtype=np.int64),
-            stamp_ns=np.asarray(cols["stamp_ns"], dtype=np.int64),
-            log_time_ns=np.asarray(cols["log_time_ns"], dtype=np.int64),
-            pose=np.asarray(cols["pose"], dtype=np.float64).reshape(-1, 3),
-            error=np.asarray(cols["error"], dtype=np.float64).reshape(-1, 3),
-            reference=np.asarray(cols["reference"], dtype=np.float64).reshape(-1, 4),
-            leader_seq=np.asarray(cols["leader_seq"], dtype=np.int64),
-            leader_stamp_ns=np.asarray(cols["leader_stamp_ns"], dtype=np.int64),
-            modes=[str(m) for m in cols["mode"]],
-            leaders=[str(m) for m in cols["leader"]],
+            topic=cols.topic,
+            leader_id=cols.leader_id,
+            sim_time_s=f[:, 0].copy(),
+            seq=n[:, 0].copy(),
+            stamp_ns=n[:, 1].copy(),
+            log_time_ns=n[:, 2].copy(),
+            pose=f[:, 1:4].copy(),
+            error=f[:, 4:7].copy(),
+            reference=f[:, 7:11].copy(),
+            leader_seq=n[:, 3].copy(),
+            leader_stamp_ns=n[:, 4].copy(),
+            modes=cols.modes,
+            leaders=cols.leaders,
         )
     stored = reader.scenario()
     if stored is not None:
@@ -235,10 +256,6 @@ def load_series(
     )
 
 
-_COLUMNS = (
-    "sim_time_s", "seq", "stamp_ns", "log_time_ns", "pose", "error", "reference",
-    "leader_seq", "leader_stamp_ns", "mode", "leader",
-)
 
 
 def _add_true_errors(robots: dict[str, RobotSeries], scenario: Scenario) -> None:
