@@ -139,6 +139,9 @@ def _report(results: list[_Result], quick: bool, started: datetime, total_s: flo
         "",
         *_machine(),
     ]
+    findings = Path(__file__).with_name("findings.md")
+    if findings.exists():  # the hand-written reading of the figures, kept beside the script
+        lines += ["", findings.read_text(encoding="utf-8").rstrip("\n")]
     for r in results:
         status = ("stopped at its timeout" if r.returncode is None
                   else "ok" if r.returncode == 0 else f"FAILED, exit {r.returncode}")
