@@ -65,7 +65,7 @@ LOCKSTEP_WINDOW = 16
 
 
 @dataclass
-class _FleetView:
+class _Knowledge:
     """What the supervisor knows of the fleet, updated by zenoh callbacks; every field is
     guarded by ``changed``'s lock."""
 
@@ -108,7 +108,7 @@ class Supervisor:
         self.ticks = max(1, math.floor(self.duration_s * scenario.control_rate_hz + 1e-9))
         self.robot_ids = [r.id for r in scenario.robots]
         self.wait_for_recorder = wait_for_recorder
-        self.view = _FleetView()
+        self.view = _Knowledge()
         self.specs = build_fleet(scenario)
         for r in scenario.robots:
             self.view.leaders[r.id] = r.leader
