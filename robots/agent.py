@@ -16,9 +16,9 @@ from bus.messages import (
     RobotMode,
     RobotState,
 )
-from robots.controller import follower_command
+from robots.controller import law_terms, twist_from_terms
 from robots.fleet import RobotSpec
-from robots.plant import integrate_pose, saturate_wheels, twist_to_wheels, wheels_to_twist
+from robots.plant import integrate_pose, limit_twist
 from robots.reference import ReferenceSample, ReferenceSchedule
 
 __all__ = ["Decision", "decide", "leader_pose_at", "make_state"]
@@ -72,31 +72,24 @@ def decide(
     g = spec.geometry
     if spec.leader_id is None:
         v, w = spec.plan.twist_at(t_s)
-        left, right = twist_to_wheels(v, w, g.wheel_radius_m, g.half_axle_m)
-        wheels = saturate_wheels(left, right, g.max_wheel_speed_rad_s)
-        v_out, w_out = wheels_to_twist(
-            wheels.left_rad_s, wheels.right_rad_s, g.wheel_radius_m, g.half_axle_m
-        )
-        return Decision("leading", float(v_out), float(w_out), float(wheels.left_rad_s),
-                        float(wheels.right_rad_s), bool(wheels.saturated))
+        return Decision("leading", *limit_twist(v, w, g))
     assert reference is not None, "a follower always has a reference schedule"
     sample = reference.sample(t_s)
     if leader is None:
         return Decision("waiting", *_STOP, reference=sample)
     stamp = LeaderStamp(id=leader.robot_id, seq=leader.seq, stamp_ns=leader.stamp_ns)
     leader_pose = leader_pose_at(leader, t_s, predict)
-    cmd = follower_command(
-        pose, leader_pose, leader.twist.v_mps, leader.twist.omega_rad_s, sample,
-        spec.gains_per_s, spec.lookahead_m, g,
-    )
-    error = (float(cmd.error.ex_m), float(cmd.error.ey_m), float(cmd.error.etheta_rad))
+    # The same steps as the simulator's inner loop (law terms, then the leader's twist and
+    # the wheel limit in plain floats), so lockstep and simulate --sampled agree.
+    t = law_terms(pose, leader_pose, sample, spec.gains_per_s, spec.lookahead_m)
+    error = (float(t.error.ex_m), float(t.error.ey_m), float(t.error.etheta_rad))
     if not leader_fresh:
         return Decision("holding", *_STOP, leader=stamp, reference=sample, error=error)
-    return Decision(
-        "tracking", float(cmd.v_mps), float(cmd.omega_rad_s), float(cmd.left_rad_s),
-        float(cmd.right_rad_s), bool(cmd.saturated), leader=stamp, reference=sample,
-        error=error,
-    )
+    fv, fw = twist_from_terms(float(t.a1), float(t.b1), float(t.a2), float(t.b2),
+                              float(t.cos_e), float(t.sin_e), spec.lookahead_m,
+                              leader.twist.v_mps, leader.twist.omega_rad_s)
+    return Decision("tracking", *limit_twist(float(fv), float(fw), g), leader=stamp,
+                    reference=sample, error=error)
 
 
 def make_state(
