@@ -45,6 +45,7 @@ __all__ = [
     "kill_group",
     "main",
     "process_tree_cpu",
+    "robot_counts",
     "role_of",
     "run_formation",
 ]
@@ -295,11 +296,13 @@ def _lockstep_case(robots: int, ticks: int, tmp: Path, timeout_s: float) -> _Cas
     )
 
 
-def _robot_counts(text: str) -> list[int]:
+def robot_counts(text: str) -> list[int]:
+    """argparse type for fleet sizes given as a comma-separated list ("2,10,50")."""
     try:
         counts = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected e.g. 2,10,50, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated robot counts such as 2,10,50, got {text!r}") from None
     if not counts or min(counts) < 1:
         raise argparse.ArgumentTypeError(f"expected robot counts >= 1, got {text!r}")
     return counts
@@ -308,7 +311,7 @@ def _robot_counts(text: str) -> list[int]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--robots", type=_robot_counts, default=[2, 10, 50],
+    parser.add_argument("--robots", type=robot_counts, default=[2, 10, 50],
                         help="fleet sizes, comma-separated (default 2,10,50)")
     parser.add_argument("--ticks", type=int, default=500,
                         help="control ticks per run (default 500 = 10 s of sim time)")

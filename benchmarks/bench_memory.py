@@ -37,6 +37,7 @@ from benchmarks.bench_lockstep import (
     die_with_parent,
     free_endpoint,
     kill_group,
+    robot_counts,
     role_of,
     run_formation,
 )
@@ -260,20 +261,10 @@ def _fleet_case(robots: int, duration_s: float, poll_s: float, tmp: Path) -> _Sa
     return sampler
 
 
-def _robot_list(text: str) -> list[int]:
-    try:
-        counts = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected e.g. 5,20, got {text!r}") from None
-    if not counts or min(counts) < 1:
-        raise argparse.ArgumentTypeError(f"expected robot counts >= 1, got {text!r}")
-    return counts
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--robots", type=_robot_list, default=[5, 20],
+    parser.add_argument("--robots", type=robot_counts, default=[5, 20],
                         help="fleet sizes, comma-separated (default 5,20)")
     parser.add_argument("--duration-s", type=float, default=10.0,
                         help="real-time run length per fleet (default 10)")

@@ -41,7 +41,13 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_lockstep import ROLES, CpuSamples, free_endpoint, run_formation
+from benchmarks.bench_lockstep import (
+    ROLES,
+    CpuSamples,
+    free_endpoint,
+    robot_counts,
+    run_formation,
+)
 from benchmarks.fleets import wedge_fleet, wedge_fleet_toml
 from bus.keys import parse_key
 from bus.messages import StartMessage, decode
@@ -170,20 +176,10 @@ def _bare_loop_lateness_ns(duration_s: float) -> list[int]:
     return lateness
 
 
-def _robot_counts(text: str) -> list[int]:
-    try:
-        counts = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected e.g. 10,25,50, got {text!r}") from None
-    if not counts or min(counts) < 1:
-        raise argparse.ArgumentTypeError(f"expected robot counts >= 1, got {text!r}")
-    return counts
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--robots", type=_robot_counts, default=[10, 25, 50],
+    parser.add_argument("--robots", type=robot_counts, default=[10, 25, 50],
                         help="fleet sizes, comma-separated (default 10,25,50)")
     parser.add_argument("--duration-s", type=float, default=10.0,
                         help="length of each run (default 10)")
