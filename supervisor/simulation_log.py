@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from bus.keys import scenario_key, state_key
-from bus.messages import (
-    RobotState,
-    ScenarioMessage,
-)
+from bus.messages import LeaderStamp, ScenarioMessage
 from bus.recording import LogWriter
+from robots.agent import Decision, make_state
 from robots.errors import FormationError
+from robots.reference import ReferenceSample
 from robots.scenario import Scenario
 from robots.simulation import Trace
 
@@ -76,26 +74,15 @@ def write_trace(
                 p, tw, wh = pose[k][i], twist[k][i], wheels[k][i]
                 lead = leaders[i]
                 ref, err = reference[k][i], error[k][i]
-                # One validation call for the whole nested message is about twice as fast
-                # as building each nested model (pydantic-core does it in one pass).
-                state = RobotState.model_validate({
-                    "robot_id": rid,
-                    "seq": k,
-                    "stamp_ns": stamp,
-                    "sim_time_s": times[k],
-                    "mode": "leading" if lead is None else "tracking",
-                    "pose": {"x_m": p[0], "y_m": p[1], "theta_rad": p[2]},
-                    "twist": {"v_mps": tw[0], "omega_rad_s": tw[1]},
-                    "wheels": {"left_rad_s": wh[0], "right_rad_s": wh[1]},
-                    "saturated": saturated[k][i],
-                    "leader": None if lead is None else {
-                        "id": lead[0], "seq": k, "stamp_ns": stamp},
-                    "reference": None if lead is None else {
-                        "l_m": ref[0], "phi_rad": math.remainder(ref[1], math.tau),
-                        "dl_mps": ref[2], "dphi_rad_s": ref[3]},
-                    "error": None if lead is None else {
-                        "ex_m": err[0], "ey_m": err[1], "etheta_rad": err[2]},
-                })
+                decision = Decision(
+                    "leading" if lead is None else "tracking", tw[0], tw[1], wh[0], wh[1],
+                    saturated[k][i],
+                    leader=None if lead is None else LeaderStamp(id=lead[0], seq=k,
+                                                                 stamp_ns=stamp),
+                    reference=None if lead is None else ReferenceSample(*ref),
+                    error=None if lead is None else (err[0], err[1], err[2]),
+                )
+                state = make_state(rid, k, stamp, times[k], p, decision)
                 log.write(topics[i], state, log_time_ns=stamp)
             if progress is not None and k % 50 == 0:
                 progress(k, ticks)
