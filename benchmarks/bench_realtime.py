@@ -1,18 +1,19 @@
-"""Real-time fleets of 10, 25 and 50 robots at 50 Hz (``formation run``): CPU, late
+"""Real-time fleets of 10, 25, 50 and 100 robots at 50 Hz (``formation run``): CPU, late
 ticks, start-up time and convergence.
 
-Run: ``python -m benchmarks.bench_realtime [--robots 10,25,50] [--duration-s 10]``.
+Run: ``python -m benchmarks.bench_realtime [--robots 10,25,50,100] [--duration-s 10]``.
 
-Each case writes ``benchmarks.fleets.wedge_fleet_toml(n, duration)`` to a temporary file
-and runs the real launcher on a free loopback port.
+Each case writes ``benchmarks.fleets.wedge_fleet_toml(n, duration, path="line")`` to a
+temporary file and runs the real launcher on a free loopback port.
 
 * CPU: every process of the run (launcher, router, recorder, supervisor, robots) is
   sampled from /proc while it runs; the figure is the CPU used between 1 s after the
   start instant and 0.5 s before the end, per second of (real = sim) time, also as a
   share of the machine's cores. The whole run's CPU, start-up and shutdown included, is
   ``getrusage(RUSAGE_CHILDREN)`` around it (the launcher waits for all its children).
-* Late ticks: the deadline of tick k is ``StartMessage.start_ns + k * period``; a state
-  is late when its ``stamp_ns`` is more than a quarter period after its deadline.
+* Late ticks: the deadline of a robot's tick k is ``StartMessage.start_ns + (k + phase)
+  * period``, its phase from ``robots.fleet.tick_phases``; a state is late when its
+  ``stamp_ns`` is more than a quarter period after its deadline.
 * Start-up: what the launcher prints as ``all N robots alive after X s``.
 * Converged: every follower's final position error (``supervisor.analysis``) < 5 mm;
   beside it the same count for the ideal run, ``simulate(scenario, sampled=True)`` in this
@@ -22,7 +23,10 @@ and runs the real launcher on a free loopback port.
   robot does (``threading.Event.wait`` to the deadline) for ``--floor-s``; its late share
   is what the machine gives a bare loop with nothing else running.
 
-The baseline of the ratio is the first (smallest) fleet: per-robot CPU relative to it.
+The baseline, measured in the same run just before each fleet, is ``benchmarks.raw_fleet``:
+as many plain zenoh processes through the same kind of router, with the same topology,
+rate, phases and payload size, plus one subscriber to everything; ``x raw`` is the
+fleet's robot CPU per robot over raw's, and raw's own late share stands beside the fleet's.
 """
 
 from __future__ import annotations
@@ -49,9 +53,12 @@ from benchmarks.bench_lockstep import (
     run_formation,
 )
 from benchmarks.fleets import wedge_fleet, wedge_fleet_toml
+from benchmarks.raw_fleet import RawFleet, run_raw_fleet
 from bus.keys import parse_key
 from bus.messages import StartMessage, decode
 from bus.recording import LogReader
+from robots.agent import decide, make_state
+from robots.fleet import build_fleet, tick_phases
 from robots.simulation import simulate
 from supervisor.analysis import analyze_series, load_series
 
@@ -62,6 +69,8 @@ RATE_HZ = 50.0
 LATE_FRACTION = 0.25
 """A state is late when stamped more than this share of a period after its deadline."""
 CONVERGED_M = 0.005
+PATH = "line"
+"""The wedge's leader drives straight, so every follower of the ideal run converges."""
 SETTLE_S = 1.0
 """CPU is measured from this long after the start instant ..."""
 END_MARGIN_S = 0.5
@@ -96,7 +105,7 @@ class _Case:
 
 def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
     scenario_path = tmp / f"wedge{robots}.toml"
-    scenario_path.write_text(wedge_fleet_toml(robots, duration_s))
+    scenario_path.write_text(wedge_fleet_toml(robots, duration_s, path=PATH))
     record = tmp / f"wedge{robots}.mcap"
     cpu = CpuSamples()
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -113,6 +122,8 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
                            f"{result.output[-3000:]}")
     start: StartMessage | None = None
     period_ns = round(1e9 / RATE_HZ)
+    offset_ns = {rid: round(phase * period_ns)
+                 for rid, phase in tick_phases(build_fleet(wedge_fleet(robots, 1.0))).items()}
     stamps: list[tuple[int, int]] = []
     for msg in LogReader(record).messages():
         info = parse_key(msg.topic)
@@ -124,7 +135,7 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
             # publish_time is the state's stamp_ns (the recording contract); the tick
             # number comes from its sim time (seq need not equal it after a restart).
             tick = round(float(json.loads(msg.data)["sim_time_s"]) * RATE_HZ)
-            stamps.append((msg.publish_time_ns, tick))
+            stamps.append((msg.publish_time_ns - offset_ns[info.name or ""], tick))
     if start is None:
         raise RuntimeError(f"{robots} robots: no StartMessage in the recording")
     lateness_ns = [stamp - (start.start_ns + k * period_ns) for stamp, k in stamps]
@@ -134,7 +145,7 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
                                  start.start_ns + round((duration_s - END_MARGIN_S) * 1e9))
     report = analyze_series(record, load_series(record))
     finals = [f.final_error_m for f in report.followers]
-    ideal = simulate(wedge_fleet(robots, duration_s), sampled=True).error[-1]
+    ideal = simulate(wedge_fleet(robots, duration_s, path=PATH), sampled=True).error[-1]
     ideal_finals = np.hypot(ideal[:, 0], ideal[:, 1])
     ideal_finals = ideal_finals[~np.isnan(ideal_finals)]
     ticks = max(1, int(np.floor(duration_s * RATE_HZ + 1e-9)))
@@ -155,6 +166,24 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
         summary="" if len(stamps) >= robots * (ticks + 1) else "\n".join(
             line for line in result.output.splitlines() if not line.startswith("r")),
     )
+
+
+def _state_bytes() -> int:
+    """The size of a tracking follower's state message (what raw zenoh puts instead)."""
+    specs = build_fleet(wedge_fleet(3, 1.0))
+    leader, follower = specs["r0"], specs["r1"]
+    assert follower.reference is not None
+    lead_state = make_state("r0", 1, time.time_ns(), 0.0, tuple(leader.initial_pose.tolist()),
+                            decide(leader, (0.0, 0.0, 0.0), 0.0, reference=None, leader=None,
+                                   predict=True))
+    decision = decide(follower, tuple(follower.initial_pose.tolist()), 0.0,
+                      reference=follower.reference, leader=lead_state, predict=True)
+    state = make_state("r1", 123456, time.time_ns(), 12.34, follower.initial_pose.tolist(),
+                       decision)
+    return len(state.model_dump_json().encode())
+
+
+_STATE_BYTES = _state_bytes()
 
 
 def _bare_loop_lateness_ns(duration_s: float) -> list[int]:
@@ -179,8 +208,8 @@ def _bare_loop_lateness_ns(duration_s: float) -> list[int]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--robots", type=robot_counts, default=[10, 25, 50],
-                        help="fleet sizes, comma-separated (default 10,25,50)")
+    parser.add_argument("--robots", type=robot_counts, default=[10, 25, 50, 100],
+                        help="fleet sizes, comma-separated (default 10,25,50,100)")
     parser.add_argument("--duration-s", type=float, default=10.0,
                         help="length of each run (default 10)")
     parser.add_argument("--floor-s", type=float, default=5.0,
@@ -204,26 +233,29 @@ def main() -> int:
               f"{np.percentile(floor_ms, 50):.2f}/{np.percentile(floor_ms, 99):.2f}/"
               f"{floor_ms.max():.1f} ms")
     print(f"{'robots':>6} {'alive s':>8} {'CPU s/s':>8} {'% cores':>8} {'ms/s/robot':>10} "
-          f"{'x base':>7} {'run CPU s':>9} {'states':>11} {'late %':>7} "
+          f"{'raw':>6} {'x raw':>6} {'run CPU s':>9} {'states':>11} {'late %':>7} {'raw %':>6} "
           f"{'lateness p50/p99/max ms':>24} {'own CPU':>7}  converged < 5 mm: live | ideal "
           "(worst final error)")
     cases: list[_Case] = []
     with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
         for n in args.robots:
             try:
+                raw: RawFleet = run_raw_fleet(
+                    n, args.duration_s, rate_hz=RATE_HZ, size=_STATE_BYTES,
+                    late_fraction=LATE_FRACTION, settle_s=SETTLE_S, end_margin_s=END_MARGIN_S)
                 c = _case(n, args.duration_s, Path(tmp), args.timeout_s)
             except RuntimeError as exc:
                 print(f"{n:>6} FAILED: {exc}", flush=True)
                 continue
             cases.append(c)
-            per_robot = 1000 * c.cpu_cores / n
-            base = 1000 * cases[0].cpu_cores / cases[0].robots
+            per_robot = 1000 * c.by_role.get("robot", 0.0) / n
+            raw_per_robot = 1000 * raw.robot_cpu_s_per_s / n
             alive = "?" if c.alive_after_s is None else f"{c.alive_after_s:.2f}"
             p50, p99, worst = c.lateness_ms
             print(f"{n:>6} {alive:>8} {c.cpu_cores:>8.2f} {100 * c.cpu_cores / cores:>8.0f} "
-                  f"{per_robot:>10.1f} {per_robot / base:>7.2f} {c.total_cpu_s:>9.1f} "
-                  f"{f'{c.states}/{c.expected_states}':>11} "
-                  f"{100 * c.late / max(1, c.states):>7.2f} "
+                  f"{per_robot:>10.1f} {raw_per_robot:>6.1f} {per_robot / raw_per_robot:>6.2f} "
+                  f"{c.total_cpu_s:>9.1f} {f'{c.states}/{c.expected_states}':>11} "
+                  f"{100 * c.late / max(1, c.states):>7.2f} {100 * raw.late / raw.ticks:>6.2f} "
                   f"{f'{p50:.2f}/{p99:.2f}/{worst:.1f}':>24} {c.own_cpu:>7.3f}  "
                   f"{c.converged}/{n - 1} ({1000 * c.worst_final_error_m:.1f} mm) | "
                   f"{c.ideal_converged}/{n - 1} ({1000 * c.ideal_worst_final_error_m:.1f} mm)",

@@ -1,4 +1,5 @@
-"""Synthetic fleets of any size for benchmarks: a wedge of rows behind a circling leader."""
+"""Synthetic fleets of any size for benchmarks: a wedge of rows behind a circling (or
+straight-driving) leader."""
 
 from __future__ import annotations
 
@@ -10,11 +11,15 @@ from robots.scenario import Scenario
 __all__ = ["wedge_fleet", "wedge_fleet_toml"]
 
 
-def _wedge_data(robots: int, duration_s: float, name: str) -> dict[str, Any]:
+_PATHS: dict[str, dict[str, Any]] = {
+    "circle": {"kind": "circle", "speed_mps": 0.05, "radius_m": 2.0},
+    "line": {"kind": "line", "speed_mps": 0.05},
+}
+
+
+def _wedge_data(robots: int, duration_s: float, name: str, path: str) -> dict[str, Any]:
     """The scenario mapping (as a TOML file would decode) of ``wedge_fleet``."""
-    entries: list[dict[str, Any]] = [
-        {"id": "r0", "trajectory": {"kind": "circle", "speed_mps": 0.05, "radius_m": 2.0}}
-    ]
+    entries: list[dict[str, Any]] = [{"id": "r0", "trajectory": _PATHS[path]}]
     for k in range(1, robots):
         entry: dict[str, Any] = {
             "id": f"r{k}",
@@ -29,13 +34,17 @@ def _wedge_data(robots: int, duration_s: float, name: str) -> dict[str, Any]:
             "robots": entries}
 
 
-def wedge_fleet(robots: int, duration_s: float, name: str = "bench") -> Scenario:
-    """``robots`` robots: a leader on a 2 m circle and V-shaped chains behind it.
+def wedge_fleet(robots: int, duration_s: float, name: str = "bench",
+                path: str = "circle") -> Scenario:
+    """``robots`` robots: a leader on a 2 m circle (or a straight line, ``path="line"``)
+    and V-shaped chains behind it.
 
     Follower k follows follower k-2 (or the leader), alternating sides, so the fleet is a
-    tree of depth about robots/2 with two branches.
+    tree of depth about robots/2 with two branches. On the circle the outer end of a long
+    wedge would need more than the wheel limit, so its deep followers do not converge even
+    in the ideal run; behind a straight line every follower does.
     """
-    return Scenario.model_validate(_wedge_data(robots, duration_s, name))
+    return Scenario.model_validate(_wedge_data(robots, duration_s, name, path))
 
 
 def _toml_value(value: Any) -> str:
@@ -52,10 +61,11 @@ def _toml_value(value: Any) -> str:
     raise TypeError(f"no TOML form for {type(value).__name__}")
 
 
-def wedge_fleet_toml(robots: int, duration_s: float, name: str = "bench") -> str:
-    """``wedge_fleet(robots, duration_s, name)`` as the text of a scenario file, for runs
-    whose processes read the scenario from disk."""
-    data = _wedge_data(robots, duration_s, name)
+def wedge_fleet_toml(robots: int, duration_s: float, name: str = "bench",
+                     path: str = "circle") -> str:
+    """``wedge_fleet(robots, duration_s, name, path)`` as the text of a scenario file, for
+    runs whose processes read the scenario from disk."""
+    data = _wedge_data(robots, duration_s, name, path)
     lines = [f"name = {_toml_value(data['name'])}", f"duration_s = {data['duration_s']!r}",
              "", "[robot]"]
     lines += [f"{k} = {_toml_value(v)}" for k, v in data["robot"].items()]

@@ -7,21 +7,23 @@ and the leader state it has; nothing here touches a clock or the network.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-
-import numpy as np
 
 from bus.messages import (
     LeaderStamp,
     RobotMode,
     RobotState,
 )
-from robots.controller import law_terms, twist_from_terms
+from robots.controller import law_terms_float, twist_from_terms
 from robots.fleet import RobotSpec
-from robots.plant import integrate_pose, limit_twist
+from robots.plant import limit_twist, step_pose
 from robots.reference import ReferenceSample, ReferenceSchedule
 
-__all__ = ["Decision", "decide", "leader_pose_at", "make_state"]
+__all__ = ["Decision", "Pose", "decide", "leader_pose_at", "make_state"]
+
+Pose = tuple[float, float, float]
+"""One robot's ``(x_m, y_m, theta_rad)`` in plain floats: the robot process's own pose."""
 
 
 @dataclass(frozen=True)
@@ -42,20 +44,20 @@ class Decision:
 _STOP = (0.0, 0.0, 0.0, 0.0, False)
 
 
-def leader_pose_at(leader: RobotState, t_s: float, predict: bool) -> np.ndarray:
-    """The leader's pose ``(3,)`` at ``t_s``: its reported pose, or, with ``predict``,
-    that pose carried forward along the twist it reported (exact for a held command)."""
+def leader_pose_at(leader: RobotState, t_s: float, predict: bool) -> Pose:
+    """The leader's pose at ``t_s``: its reported pose, or, with ``predict``, that pose
+    carried forward along the twist it reported (exact for a held command)."""
     p = leader.pose
-    pose = np.array([p.x_m, p.y_m, p.theta_rad], dtype=np.float64)
+    pose = (p.x_m, p.y_m, p.theta_rad)
     horizon_s = t_s - leader.sim_time_s
     if predict and horizon_s != 0.0:
-        return integrate_pose(pose, leader.twist.v_mps, leader.twist.omega_rad_s, horizon_s)
+        return step_pose(pose, leader.twist.v_mps, leader.twist.omega_rad_s, horizon_s)
     return pose
 
 
 def decide(
     spec: RobotSpec,
-    pose: np.ndarray,
+    pose: Pose,
     t_s: float,
     *,
     reference: ReferenceSchedule | None,
@@ -63,7 +65,7 @@ def decide(
     predict: bool,
     leader_fresh: bool = True,
 ) -> Decision:
-    """The command of robot ``spec`` at sim time ``t_s`` from its pose ``(3,)``.
+    """The command of robot ``spec`` at sim time ``t_s`` from its pose.
 
     A robot without a leader follows its plan. A follower tracks its leader's state
     (predicted to ``t_s`` when ``predict``); with no leader state yet it waits, and with
@@ -79,14 +81,13 @@ def decide(
         return Decision("waiting", *_STOP, reference=sample)
     stamp = LeaderStamp(id=leader.robot_id, seq=leader.seq, stamp_ns=leader.stamp_ns)
     leader_pose = leader_pose_at(leader, t_s, predict)
-    # The same steps as the simulator's inner loop (law terms, then the leader's twist and
-    # the wheel limit in plain floats), so lockstep and simulate --sampled agree.
-    t = law_terms(pose, leader_pose, sample, spec.gains_per_s, spec.lookahead_m)
-    error = (float(t.error.ex_m), float(t.error.ey_m), float(t.error.etheta_rad))
+    # The simulator's steps (law terms, then the leader's twist and the wheel limit), in
+    # plain floats: one robot's numbers through numpy would cost most of the tick.
+    t = law_terms_float(pose, leader_pose, sample, spec.gains_per_s, spec.lookahead_m)
+    error = (t.ex_m, t.ey_m, t.etheta_rad)
     if not leader_fresh:
         return Decision("holding", *_STOP, leader=stamp, reference=sample, error=error)
-    fv, fw = twist_from_terms(float(t.a1), float(t.b1), float(t.a2), float(t.b2),
-                              float(t.cos_e), float(t.sin_e), spec.lookahead_m,
+    fv, fw = twist_from_terms(t.a1, t.b1, t.a2, t.b2, t.cos_e, t.sin_e, spec.lookahead_m,
                               leader.twist.v_mps, leader.twist.omega_rad_s)
     return Decision("tracking", *limit_twist(float(fv), float(fw), g), leader=stamp,
                     reference=sample, error=error)
@@ -97,11 +98,11 @@ def make_state(
     seq: int,
     stamp_ns: int,
     t_s: float,
-    pose: np.ndarray | list[float],
+    pose: Sequence[float],
     decision: Decision,
     rejected_messages: int = 0,
 ) -> RobotState:
-    """The RobotState message for ``pose`` ``(3,)`` at ``t_s`` and the decision taken."""
+    """The RobotState message for ``pose`` (x, y, theta) at ``t_s`` and the decision taken."""
     ref = decision.reference
     err = decision.error
     lead = decision.leader

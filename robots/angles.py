@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["wrap_angle"]
+__all__ = ["wrap_angle", "wrap_angle_float"]
 
 
 def wrap_angle(angle_rad: ArrayLike) -> NDArray[np.float64]:
@@ -18,3 +20,10 @@ def wrap_angle(angle_rad: ArrayLike) -> NDArray[np.float64]:
     wrapped = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
     # np.mod can round a tiny negative remainder up to exactly 2 pi, giving -pi.
     return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)
+
+
+def wrap_angle_float(angle_rad: float) -> float:
+    """``wrap_angle`` of one plain float, for a single robot's per-tick step (the same
+    arithmetic: Python's ``%`` is numpy's floor-mod; equal to it, tested)."""
+    wrapped = math.pi - (math.pi - angle_rad) % math.tau
+    return wrapped + math.tau if wrapped <= -math.pi else wrapped

@@ -8,12 +8,14 @@ the leader's body frame.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from robots.angles import wrap_angle
+from robots.angles import wrap_angle, wrap_angle_float
 from robots.plant import DriveGeometry, saturate_wheels, twist_to_wheels, wheels_to_twist
 from robots.reference import ReferenceSample
 
@@ -23,10 +25,12 @@ __all__ = [
     "FollowerCommand",
     "FormationError",
     "LawTerms",
+    "ScalarLawTerms",
     "follower_command",
     "formation_error",
     "formation_twist",
     "law_terms",
+    "law_terms_float",
     "place_follower",
     "relative_position",
     "twist_from_terms",
@@ -119,6 +123,50 @@ def law_terms(
     return LawTerms(
         a1=k1 * err.ex_m + dlsx, b1=err.ey_m - lsy, a2=k2 * err.ey_m + dlsy, b2=lsx - err.ex_m,
         cos_e=np.cos(err.etheta_rad), sin_e=np.sin(err.etheta_rad), lookahead_m=d, error=err,
+    )
+
+
+class ScalarLawTerms(NamedTuple):
+    """``LawTerms`` of one follower in plain floats, with its errors."""
+
+    a1: float
+    b1: float
+    a2: float
+    b2: float
+    cos_e: float
+    sin_e: float
+    ex_m: float
+    ey_m: float
+    etheta_rad: float
+
+
+def law_terms_float(
+    follower_pose: tuple[float, float, float],
+    leader_pose: tuple[float, float, float],
+    reference: ReferenceSample,
+    gains_per_s: tuple[float, float],
+    lookahead_m: float,
+) -> ScalarLawTerms:
+    """``law_terms`` of one follower in plain floats, step for step the same arithmetic
+    (``relative_position`` and ``formation_error`` included), for the robot process's tick,
+    where numpy's per-call cost on single numbers would dominate (equal to it, tested)."""
+    xf, yf, thf = follower_pose
+    xl, yl, thl = leader_pose
+    d = lookahead_m
+    dx = xf + d * math.cos(thf) - xl
+    dy = yf + d * math.sin(thf) - yl
+    c, s = math.cos(thl), math.sin(thl)
+    l_m, phi = float(reference.l_m), float(reference.phi_rad)
+    dl, dphi = float(reference.dl_mps), float(reference.dphi_rad_s)
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    lsx, lsy = l_m * cphi, l_m * sphi
+    ex = lsx - (dx * c + dy * s)
+    ey = lsy - (-dx * s + dy * c)
+    eth = wrap_angle_float(thf - thl)
+    return ScalarLawTerms(
+        a1=gains_per_s[0] * ex + (dl * cphi - l_m * dphi * sphi), b1=ey - lsy,
+        a2=gains_per_s[1] * ey + (dl * sphi + l_m * dphi * cphi), b2=lsx - ex,
+        cos_e=math.cos(eth), sin_e=math.sin(eth), ex_m=ex, ey_m=ey, etheta_rad=eth,
     )
 
 

@@ -25,7 +25,7 @@ from robots.scenario import (
 )
 from robots.trajectory import SegmentPlan, circle, figure_eight, line, standstill, waypoints
 
-__all__ = ["RobotSpec", "build_fleet", "depth_levels", "scheduled_change"]
+__all__ = ["RobotSpec", "build_fleet", "depth_levels", "scheduled_change", "tick_phases"]
 
 
 @dataclass(frozen=True)
@@ -128,6 +128,19 @@ def build_fleet(scenario: Scenario) -> dict[str, RobotSpec]:
     for r in scenario.robots:
         build(r.id)
     return specs
+
+
+def tick_phases(specs: dict[str, RobotSpec]) -> dict[str, float]:
+    """Each robot's real-time tick offset, as a fraction of the control period: robots
+    spread evenly over the period, leaders before their followers (``specs`` order).
+
+    Tick k of a robot is due at ``start + (k + phase) * period`` and still computes sim
+    time ``k * period``. Spreading keeps a fleet from waking all at once (on a machine with
+    few cores the last of N simultaneous wake-ups would run N/cores ticks late), and a
+    follower that ticks after its leader finds that tick's state already there.
+    """
+    n = len(specs)
+    return {robot_id: i / n for i, robot_id in enumerate(specs)}
 
 
 def depth_levels(specs: dict[str, RobotSpec]) -> list[list[str]]:

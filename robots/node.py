@@ -2,7 +2,8 @@
 
 It publishes its state every control tick on ``formation/<fleet>/robot/<id>/state``;
 a follower subscribes to its leader's state and to its own command key. Real-time mode
-ticks against the wall clock from the supervisor's common start instant; lockstep mode
+ticks against the wall clock from the supervisor's common start instant, each robot at
+its own phase of the period (``robots.fleet.tick_phases``); lockstep mode
 steps once per supervisor tick, from the leader's state of that same tick. A robot that
 joins a running fleet (a restart) asks the supervisor for its last published state and
 the commands sent to it, and carries on from there.
@@ -33,10 +34,10 @@ from bus.messages import (
     decode,
 )
 from bus.session import ShutdownFlag, client_config, open_session
-from robots.agent import decide, leader_pose_at, make_state
+from robots.agent import Pose, decide, leader_pose_at, make_state
 from robots.controller import relative_position
-from robots.fleet import RobotSpec, build_fleet
-from robots.plant import integrate_pose
+from robots.fleet import RobotSpec, build_fleet, tick_phases
+from robots.plant import step_pose
 from robots.reference import ReferenceChange, ReferenceSchedule
 from robots.scenario import Scenario
 
@@ -52,6 +53,8 @@ _FUTURE_TOLERANCE_NS = 1_000_000_000
 _MAX_TICKS = 10_000
 MAX_CATCH_UP_TICKS = 10
 """A real-time robot more ticks behind than this skips ahead instead of bursting."""
+_LEADER_RING = 32
+"""Real time: leader states a robot keeps between two ticks (the oldest go first)."""
 
 
 @dataclass
@@ -95,12 +98,14 @@ class RobotNode:
         if robot_id not in specs:
             raise KeyError(robot_id)
         self.spec: RobotSpec = specs[robot_id]
+        self._phase = tick_phases(specs)[robot_id]
         self.scenario = scenario
         self.session = session
         self.fleet = fleet
         self.shutdown = shutdown
         self.inbox = _Inbox()
-        self.pose = self.spec.initial_pose.copy()
+        p = self.spec.initial_pose
+        self.pose: Pose = (float(p[0]), float(p[1]), float(p[2]))
         self.leader_id = self.spec.leader_id
         # Scheduled changes come from the supervisor as commands, not from the file.
         self.reference: ReferenceSchedule | None = None
@@ -120,7 +125,12 @@ class RobotNode:
             session.declare_subscriber(tick_key(fleet), self._on_tick),
             session.declare_subscriber(command_key(fleet, robot_id), self._on_command),
         ]
+        # Leader states arrive through callbacks until a real-time run starts; from then on
+        # the control loop takes them from ring channels at its own tick (``_drain``), which
+        # spares a thread wake-up and a GIL hand-over per message.
+        self._pulling = False
         self._leader_subs: dict[str, zenoh.Subscriber[None]] = {}
+        self._leader_rings: dict[str, zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]]] = {}
         if self.leader_id is not None:
             self._follow(self.leader_id)
         self._token = session.liveliness().declare_token(alive_key(fleet, "robot", robot_id))
@@ -226,15 +236,35 @@ class RobotNode:
     # -- leaders and references ---------------------------------------------------------------
 
     def _follow(self, leader_id: str) -> None:
-        if leader_id not in self._leader_subs:
-            self._leader_subs[leader_id] = self.session.declare_subscriber(
-                state_key(self.fleet, leader_id), self._on_leader
-            )
+        key = state_key(self.fleet, leader_id)
+        if self._pulling:
+            if leader_id not in self._leader_rings:
+                self._leader_rings[leader_id] = self.session.declare_subscriber(
+                    key, zenoh.handlers.RingChannel(_LEADER_RING))
+        elif leader_id not in self._leader_subs:
+            self._leader_subs[leader_id] = self.session.declare_subscriber(key, self._on_leader)
+
+    def _pull_leaders(self) -> None:
+        """Real time from here on: take leader states from ring channels (the callback
+        subscriptions go once their ring replacements are declared, so none is missed)."""
+        self._pulling = True
+        for rid in list(self._leader_subs):
+            self._follow(rid)
+            self._leader_subs.pop(rid).undeclare()
+
+    def _drain(self) -> None:
+        """Handle the leader states that arrived since the last tick, oldest first."""
+        for ring in self._leader_rings.values():
+            while (sample := ring.try_recv()) is not None:
+                self._on_leader(sample)
 
     def _unfollow_others(self) -> None:
         keep = {self.leader_id} | {s.leader for s in self._switches}
-        for rid in [r for r in self._leader_subs if r not in keep]:
-            self._leader_subs.pop(rid).undeclare()
+        for rid in [r for r in (*self._leader_subs, *self._leader_rings) if r not in keep]:
+            if (sub := self._leader_subs.pop(rid, None)) is not None:
+                sub.undeclare()
+            if (ring := self._leader_rings.pop(rid, None)) is not None:
+                ring.undeclare()
             with self.inbox.changed:
                 self.inbox.latest.pop(rid, None)
 
@@ -269,7 +299,7 @@ class RobotNode:
             state = self.inbox.latest.get(switch.leader)
         if state is None or self.reference is None:
             return False
-        rel = relative_position(self.pose, leader_pose_at(state, t_s, True),
+        rel = relative_position(np.asarray(self.pose), np.asarray(leader_pose_at(state, t_s, True)),
                                 self.spec.lookahead_m)
         now = self.reference.sample(t_s)
         c = switch.change
@@ -325,7 +355,7 @@ class RobotNode:
             return
         if info.last_state is not None:
             p = info.last_state.pose
-            self.pose = np.array([p.x_m, p.y_m, p.theta_rad], dtype=np.float64)
+            self.pose = (p.x_m, p.y_m, p.theta_rad)
             self.seq = info.last_state.seq + 1
             ref = info.last_state.reference
             if ref is not None and self.reference is not None:
@@ -338,7 +368,7 @@ class RobotNode:
         for cmd in info.commands:
             if cmd.start_s + cmd.duration_s > since:
                 self._apply(cmd.model_copy(update={"leader": None}))
-        log.info("resumed at seq %d from pose %s", self.seq, self.pose.tolist())
+        log.info("resumed at seq %d from pose %s", self.seq, list(self.pose))
 
     def run(self) -> int:
         start = self._wait_start()
@@ -373,16 +403,18 @@ class RobotNode:
         return leader, fresh
 
     def _run_realtime(self, start: StartMessage, ticks: int) -> int:
+        self._pull_leaders()
         with self.inbox.changed:
             self.inbox.by_seq.clear()  # kept only in case this was a lockstep run
         dt_s = self.scenario.tick_s()
         dt_ns = round(dt_s * 1e9)
+        first_ns = start.start_ns + round(self._phase * dt_ns)  # see tick_phases
         k = 0
-        if time.time_ns() > start.start_ns + dt_ns:
+        if time.time_ns() > first_ns + dt_ns:
             self._resume()
-            k = math.ceil((time.time_ns() - start.start_ns) / dt_ns)
+            k = math.ceil((time.time_ns() - first_ns) / dt_ns)
         while k <= ticks and not self.shutdown.requested:
-            deadline_ns = start.start_ns + k * dt_ns
+            deadline_ns = first_ns + k * dt_ns
             now = time.time_ns()
             if now < deadline_ns:
                 self.shutdown.wait((deadline_ns - now) / 1e9)
@@ -392,17 +424,18 @@ class RobotNode:
                 # Far behind (the process was stopped or starved): the wheels kept turning
                 # with the held command; carry the plant over the gap to the current tick.
                 skip = min(int(behind), ticks - k)
-                self.pose = integrate_pose(self.pose, self._v_mps, self._w_rad_s, skip * dt_s)
+                self.pose = step_pose(self.pose, self._v_mps, self._w_rad_s, skip * dt_s)
                 log.warning("fell %d ticks behind; carried on at tick %d", skip, k + skip)
                 k += skip
             # A tick a little late still runs, at its own sim time.
             t_s = k * dt_s
+            self._drain()
             self._apply_commands(t_s)
             leader, fresh = self._leader_now(now)
             v, w = self._publish(t_s, leader, fresh, self.scenario.predict_leader)
             self._v_mps, self._w_rad_s = v, w
             if k < ticks:
-                self.pose = integrate_pose(self.pose, v, w, dt_s)
+                self.pose = step_pose(self.pose, v, w, dt_s)
             k += 1
         return 0
 
@@ -423,7 +456,7 @@ class RobotNode:
                     return 0 if self.shutdown.requested else 1
             v, w = self._publish(k * dt_s, leader, True, predict=False)
             if k < ticks:
-                self.pose = integrate_pose(self.pose, v, w, dt_s)
+                self.pose = step_pose(self.pose, v, w, dt_s)
         return 0
 
     def _next_tick(self) -> int | None:
@@ -451,6 +484,8 @@ class RobotNode:
             sub.undeclare()
         for sub in self._leader_subs.values():
             sub.undeclare()
+        for ring in self._leader_rings.values():
+            ring.undeclare()
         if self._publisher is not None:
             self._publisher.undeclare()
 

@@ -8,12 +8,13 @@ forward speed ``v_mps`` and turn rate ``omega_rad_s``; wheel speeds are
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from robots.angles import wrap_angle
+from robots.angles import wrap_angle, wrap_angle_float
 
 __all__ = [
     "DriveGeometry",
@@ -22,6 +23,7 @@ __all__ = [
     "limit_twist",
     "pose_rate",
     "saturate_wheels",
+    "step_pose",
     "twist_to_wheels",
     "wheels_to_twist",
 ]
@@ -134,3 +136,17 @@ def integrate_pose(pose: Array, v_mps: ArrayLike, omega_rad_s: ArrayLike, dt_s: 
     out[..., 1] = pose[..., 1] + chord * np.sin(mid)
     out[..., 2] = wrap_angle(theta + dtheta)
     return out
+
+
+def step_pose(
+    pose: tuple[float, float, float], v_mps: float, omega_rad_s: float, dt_s: float
+) -> tuple[float, float, float]:
+    """``integrate_pose`` of one robot in plain floats: the same exact arc, for the robot
+    process's per-tick step, where numpy's per-call cost on single numbers would dominate
+    (equal to the array version to rounding, tested)."""
+    x_m, y_m, theta_rad = pose
+    half = 0.5 * omega_rad_s * dt_s
+    chord = v_mps * dt_s * (math.sin(half) / half if half != 0.0 else 1.0)
+    mid = theta_rad + half
+    return (x_m + chord * math.cos(mid), y_m + chord * math.sin(mid),
+            wrap_angle_float(theta_rad + omega_rad_s * dt_s))

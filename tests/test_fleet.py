@@ -10,7 +10,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from robots.controller import formation_error
-from robots.fleet import RobotSpec, build_fleet, depth_levels
+from robots.fleet import RobotSpec, build_fleet, depth_levels, tick_phases
 from robots.scenario import Scenario
 
 CHAIN: dict[str, Any] = {
@@ -140,3 +140,16 @@ def test_a_waypoint_plan_starts_from_the_leader_s_pose() -> None:
     assert len(plan.segments) == 1
     assert_allclose(plan.segments[0].duration_s, 2.0, rtol=1e-12)
     assert plan.segments[0].v_mps == 0.5
+
+
+def test_tick_phases_spread_the_fleet_over_the_period_leaders_first(
+    chain: dict[str, RobotSpec],
+) -> None:
+    phases = tick_phases(chain)
+    assert list(phases) == list(chain)
+    values = sorted(phases.values())
+    assert values[0] == 0.0 and values[-1] < 1.0
+    assert np.allclose(np.diff(values), 1.0 / len(chain))
+    for robot_id, spec in chain.items():
+        if spec.leader_id is not None:
+            assert phases[spec.leader_id] < phases[robot_id]

@@ -14,6 +14,7 @@ import pytest
 from mcap.reader import make_reader
 
 from fleet_helpers import formation, free_endpoint, processes_mentioning
+from robots.fleet import build_fleet, tick_phases
 from robots.scenario import load_scenario
 from robots.simulation import simulate
 from supervisor.analysis import load_series
@@ -102,6 +103,19 @@ def test_the_paper_in_real_time_converges_and_records_every_state(
     final = float(follower.true_position_error_m[order][-1])
     assert final < 2e-3
     assert log.scenario is not None and log.scenario.robot.gains == (1.5, 1.5)
+    # Each robot ticks at its own phase of the period, the leader first, and never before
+    # its tick is due; the follower's tick then finds the leader's state of the same tick
+    # in most ticks (it is due half a period later).
+    assert log.start is not None
+    phases = tick_phases(build_fleet(log.scenario))
+    assert phases == {"leader": 0.0, "follower": 0.5}
+    dt_ns = round(1e9 / log.scenario.control_rate_hz)
+    for rid, series in log.robots.items():
+        ticks = np.rint(series.sim_time_s * log.scenario.control_rate_hz).astype(np.int64)
+        due = log.start.start_ns + ticks * dt_ns + round(phases[rid] * dt_ns)
+        assert np.all(series.stamp_ns >= due), rid
+    lead_seq = follower.leader_seq[follower.seq > 0]
+    assert np.mean(lead_seq == follower.seq[follower.seq > 0]) > 0.5
 
 
 @pytest.mark.parametrize("toml", [PAPER_GAINS_15, CHAIN_WITH_COMMANDS], ids=["paper", "chain"])

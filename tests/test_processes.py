@@ -40,6 +40,9 @@ def test_a_recorder_started_before_its_router_waits_and_then_records(tmp_path: P
             )
             session.put(state_key("early", "r"), state.model_dump_json().encode())
             session.put(state_key("other", "r"), state.model_dump_json().encode())
+            # A round trip through the router before closing: what was queued behind it has
+            # left this session (closing right after a put can drop it).
+            list(session.liveliness().get(alive_key("early", "recorder", "recorder")))
         recorder.send_signal(signal.SIGINT)
         assert recorder.wait(timeout=10) == 0
     finally:
