@@ -70,7 +70,8 @@ LATE_FRACTION = 0.25
 """A state is late when stamped more than this share of a period after its deadline."""
 CONVERGED_M = 0.005
 PATH = "line"
-"""The wedge's leader drives straight, so every follower of the ideal run converges."""
+"""The wedge's leader drives straight; the ideal run's count of converged followers is
+printed beside the fleet's, since a deep wedge does not converge in 10 s even there."""
 SETTLE_S = 1.0
 """CPU is measured from this long after the start instant ..."""
 END_MARGIN_S = 0.5

@@ -40,9 +40,9 @@ def wedge_fleet(robots: int, duration_s: float, name: str = "bench",
     and V-shaped chains behind it.
 
     Follower k follows follower k-2 (or the leader), alternating sides, so the fleet is a
-    tree of depth about robots/2 with two branches. On the circle the outer end of a long
-    wedge would need more than the wheel limit, so its deep followers do not converge even
-    in the ideal run; behind a straight line every follower does.
+    tree of depth about robots/2 with two branches. The first two followers' initial errors
+    travel down the chains (leader-follower chains are not string-stable), so in a deep
+    wedge the last followers have not converged after 10 s even in the ideal run.
     """
     return Scenario.model_validate(_wedge_data(robots, duration_s, name, path))
 

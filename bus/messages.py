@@ -41,6 +41,7 @@ __all__ = [
     "WheelSpeeds",
     "decode",
     "schema_name",
+    "stamp_encoded_state",
 ]
 
 SCHEMA_PREFIX = "formation."
@@ -276,3 +277,17 @@ def decode(model: type[M], data: bytes | bytearray | memoryview | str) -> M:
         err = exc.errors()[0]
         where = ".".join(str(p) for p in err.get("loc", ())) or "message"
         raise MessageError(f"{model.__name__}: {where}: {err.get('msg', 'invalid')}") from None
+
+
+_UNSTAMPED = b'"stamp_ns":0,'
+
+
+def stamp_encoded_state(data: bytes, stamp_ns: int) -> bytes:
+    """``data``, the JSON of a RobotState made with ``stamp_ns`` 0, with ``stamp_ns`` written
+    in: a sender serialises first and stamps last, so the stamp is the instant the message
+    leaves (ids cannot contain the quote, so the first match is the field itself)."""
+    if not 0 <= stamp_ns < 2**63:
+        raise ValueError(f"stamp_ns {stamp_ns} out of range")
+    if _UNSTAMPED not in data:
+        raise ValueError("not the JSON of an unstamped RobotState")
+    return data.replace(_UNSTAMPED, b'"stamp_ns":%d,' % stamp_ns, 1)

@@ -32,6 +32,7 @@ from bus.messages import (
     StartMessage,
     TickMessage,
     decode,
+    stamp_encoded_state,
 )
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.agent import Pose, decide, leader_pose_at, make_state
@@ -323,9 +324,9 @@ class RobotNode:
         state = make_state(self.spec.robot_id, self.seq, 0, t_s, self.pose, decision,
                            self.inbox.rejected)
         assert self._publisher is not None, "run() declares the publisher"
-        # Stamp last, so the stamp is the instant the message leaves, not when it was made.
-        stamped = state.model_copy(update={"stamp_ns": time.time_ns()})
-        self._publisher.put(stamped.model_dump_json().encode())
+        # Serialise first and stamp last, so the stamp is the instant the message leaves.
+        data = state.model_dump_json().encode()
+        self._publisher.put(stamp_encoded_state(data, time.time_ns()))
         self.seq += 1
         return decision.v_mps, decision.omega_rad_s
 

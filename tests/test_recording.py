@@ -8,10 +8,12 @@ from pathlib import Path
 
 import jsonschema
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from bus.keys import scenario_key, state_key
-from bus.messages import Pose2D, RobotState, Twist2D, WheelSpeeds
+from bus.messages import Pose2D, RobotState, Twist2D, WheelSpeeds, decode, stamp_encoded_state
 from bus.recording import LogReader, LogWriter
 from robots.errors import LogError
 from robots.scenario import Scenario
@@ -109,3 +111,20 @@ def test_a_file_that_is_not_mcap_is_rejected_with_its_name(tmp_path: Path) -> No
         LogReader(path)
     with pytest.raises(LogError, match="no such file"):
         LogReader(tmp_path / "missing.mcap")
+
+
+@given(robot_id=st.from_regex(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$", fullmatch=True),
+       seq=st.integers(0, 2**63 - 1), stamp=st.integers(0, 2**63 - 1))
+def test_a_state_stamped_after_encoding_decodes_as_the_stamped_state(
+    robot_id: str, seq: int, stamp: int,
+) -> None:
+    state = _state(0, robot_id).model_copy(update={"seq": seq, "stamp_ns": 0})
+    data = stamp_encoded_state(state.model_dump_json().encode(), stamp)
+    assert decode(RobotState, data) == state.model_copy(update={"stamp_ns": stamp})
+
+
+def test_stamping_refuses_what_is_not_an_unstamped_state() -> None:
+    with pytest.raises(ValueError, match="unstamped"):
+        stamp_encoded_state(_state(3).model_dump_json().encode(), 5)
+    with pytest.raises(ValueError, match="out of range"):
+        stamp_encoded_state(_state(0).model_dump_json().encode(), -1)
