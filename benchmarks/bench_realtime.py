@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import resource
 import signal
 import sys
@@ -69,6 +70,8 @@ RATE_HZ = 50.0
 LATE_FRACTION = 0.25
 """A state is late when stamped more than this share of a period after its deadline."""
 CONVERGED_M = 0.005
+_ROW = re.compile(r"^r\d+ ")
+"""A row of the launcher's per-follower summary table."""
 PATH = "line"
 """The wedge's leader drives straight; the ideal run's count of converged followers is
 printed beside the fleet's, since a deep wedge does not converge in 10 s even there."""
@@ -119,8 +122,9 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     own_after = resource.getrusage(resource.RUSAGE_SELF)
     if result.returncode != 0:
-        raise RuntimeError(f"{robots} robots: formation run exited {result.returncode}:\n"
-                           f"{result.output[-3000:]}")
+        said = [line for line in result.output.splitlines() if not _ROW.match(line)]
+        raise RuntimeError(f"{robots} robots: formation run exited {result.returncode}; "
+                           "apart from the summary rows it said:\n" + "\n".join(said[-40:]))
     start: StartMessage | None = None
     period_ns = round(1e9 / RATE_HZ)
     offset_ns = {rid: round(phase * period_ns)
@@ -165,7 +169,7 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
         own_cpu=((own_after.ru_utime + own_after.ru_stime)
                  - (own_before.ru_utime + own_before.ru_stime)) / result.elapsed_s,
         summary="" if len(stamps) >= robots * (ticks + 1) else "\n".join(
-            line for line in result.output.splitlines() if not line.startswith("r")),
+            line for line in result.output.splitlines() if not _ROW.match(line)),
     )
 
 

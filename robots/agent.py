@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from bus.messages import (
     LeaderStamp,
@@ -20,7 +21,7 @@ from robots.fleet import RobotSpec
 from robots.plant import limit_twist, step_pose
 from robots.reference import ReferenceSample, ReferenceSchedule
 
-__all__ = ["Decision", "Pose", "decide", "leader_pose_at", "make_state"]
+__all__ = ["Decision", "Pose", "decide", "leader_pose_at", "make_state", "state_fields"]
 
 Pose = tuple[float, float, float]
 """One robot's ``(x_m, y_m, theta_rad)`` in plain floats: the robot process's own pose."""
@@ -93,7 +94,7 @@ def decide(
                     reference=sample, error=error)
 
 
-def make_state(
+def state_fields(
     robot_id: str,
     seq: int,
     stamp_ns: int,
@@ -101,14 +102,13 @@ def make_state(
     pose: Sequence[float],
     decision: Decision,
     rejected_messages: int = 0,
-) -> RobotState:
-    """The RobotState message for ``pose`` (x, y, theta) at ``t_s`` and the decision taken."""
+) -> dict[str, Any]:
+    """The fields of the RobotState for ``pose`` (x, y, theta) at ``t_s`` and the decision
+    taken, as plain Python values in the message's layout (not yet validated)."""
     ref = decision.reference
     err = decision.error
     lead = decision.leader
-    # One validation of the whole nested message: pydantic-core does it in a single pass,
-    # about twice as fast as building each nested model.
-    return RobotState.model_validate({
+    return {
         "robot_id": robot_id,
         "seq": seq,
         "stamp_ns": stamp_ns,
@@ -126,4 +126,20 @@ def make_state(
         "error": None if err is None else {"ex_m": err[0], "ey_m": err[1],
                                            "etheta_rad": err[2]},
         "rejected_messages": rejected_messages,
-    })
+    }
+
+
+def make_state(
+    robot_id: str,
+    seq: int,
+    stamp_ns: int,
+    t_s: float,
+    pose: Sequence[float],
+    decision: Decision,
+    rejected_messages: int = 0,
+) -> RobotState:
+    """The RobotState message for ``pose`` (x, y, theta) at ``t_s`` and the decision taken."""
+    # One validation of the whole nested message: pydantic-core does it in a single pass,
+    # about twice as fast as building each nested model.
+    return RobotState.model_validate(
+        state_fields(robot_id, seq, stamp_ns, t_s, pose, decision, rejected_messages))

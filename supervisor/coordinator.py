@@ -60,6 +60,8 @@ START_DELAY_S = 0.5
 """The common start instant is this far after the supervisor decides to start."""
 LOCKSTEP_TICK_TIMEOUT_S = 10.0
 LOCKSTEP_WINDOW = 16
+_STATE_RING = 8192
+"""Real time: states the supervisor keeps between two turns of its loop (oldest go first)."""
 """Most lockstep ticks in flight at once (see ``Supervisor.lockstep_window``)."""
 """A lockstep tick that not every robot answers within this long fails the run."""
 
@@ -126,12 +128,17 @@ class Supervisor:
             session.liveliness().declare_subscriber(
                 alive_pattern(fleet), self._on_alive, history=True
             ),
-            session.declare_subscriber(state_pattern(fleet), self._on_state),
             session.declare_queryable(start_key(fleet), self._on_start_query),
             session.declare_queryable(request_key(fleet), self._on_request),
             session.declare_queryable(status_key(fleet), self._on_status),
             session.declare_queryable(resume_pattern(fleet), self._on_resume),
         ]
+        # States arrive through a callback until a real-time run starts; then the loop,
+        # which wakes every 10 ms anyway, takes them from a ring channel in batches, which
+        # spares a thread wake-up per state (lockstep keeps the callback: it is the clock).
+        self._states: zenoh.Subscriber[None] | None = session.declare_subscriber(
+            state_pattern(fleet), self._on_state)
+        self._state_ring: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
         self._token = session.liveliness().declare_token(
             alive_key(fleet, "supervisor", "supervisor")
         )
@@ -359,11 +366,27 @@ class Supervisor:
         self._put(start_key(self.fleet), self.start.model_dump_json().encode())
         return self.start
 
+    def _pull_states(self) -> None:
+        """From now on, take states from a ring channel (declared before the callback
+        subscription goes, so none is missed)."""
+        self._state_ring = self.session.declare_subscriber(
+            state_pattern(self.fleet), zenoh.handlers.RingChannel(_STATE_RING))
+        if self._states is not None:
+            self._states.undeclare()
+            self._states = None
+
+    def _drain_states(self) -> None:
+        if self._state_ring is not None:
+            while (sample := self._state_ring.try_recv()) is not None:
+                self._on_state(sample)
+
     def run_realtime(self) -> int:
         assert self.start is not None
         final_s = self.ticks / self.scenario.control_rate_hz
         deadline = time.monotonic() + START_DELAY_S + self.duration_s + 5.0
+        self._pull_states()
         while not self.shutdown.requested:
+            self._drain_states()
             t_s = (time.time_ns() - self.start.start_ns) / 1e9
             self._send_due_commands(t_s)
             with self.view.changed:
@@ -423,6 +446,10 @@ class Supervisor:
 
     def close(self) -> None:
         self._token.undeclare()
+        if self._states is not None:
+            self._states.undeclare()
+        if self._state_ring is not None:
+            self._state_ring.undeclare()
         for handle in self._handles:
             handle.undeclare()  # type: ignore[no-untyped-call]
 

@@ -6,11 +6,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pydantic_core
 
 from bus.keys import scenario_key, state_key
-from bus.messages import LeaderStamp, ScenarioMessage
+from bus.messages import RobotState, ScenarioMessage
 from bus.recording import LogWriter
-from robots.agent import Decision, make_state
+from robots.agent import Decision, state_fields
 from robots.errors import FormationError
 from robots.reference import ReferenceSample
 from robots.scenario import Scenario
@@ -37,7 +38,12 @@ def write_trace(
     fleet: str,
     progress: Callable[[int, int], None] | None = None,
 ) -> int:
-    """Write every robot's state at every tick of ``trace``; returns the message count."""
+    """Write every robot's state at every tick of ``trace``; returns the message count.
+
+    The values are checked finite in bulk first; each robot's first state is validated as
+    a RobotState, and the rest, the same layout with other numbers, are encoded straight
+    from ``robots.agent.state_fields`` (validating 150,000 states one by one cost more
+    than the simulation itself)."""
     followers = [i for i, lead in enumerate(trace.leader_ids) if lead is not None]
     checked = [trace.pose, trace.twist, trace.wheels, trace.reference[:, followers],
                trace.error[:, followers]]
@@ -77,13 +83,18 @@ def write_trace(
                 decision = Decision(
                     "leading" if lead is None else "tracking", tw[0], tw[1], wh[0], wh[1],
                     saturated[k][i],
-                    leader=None if lead is None else LeaderStamp(id=lead[0], seq=k,
-                                                                 stamp_ns=stamp),
                     reference=None if lead is None else ReferenceSample(*ref),
                     error=None if lead is None else (err[0], err[1], err[2]),
                 )
-                state = make_state(rid, k, stamp, times[k], p, decision)
-                log.write(topics[i], state, log_time_ns=stamp)
+                fields = state_fields(rid, k, stamp, times[k], p, decision)
+                if lead is not None:  # the leader's state of the same tick
+                    fields["leader"] = {"id": lead[0], "seq": k, "stamp_ns": stamp}
+                if k == 0:
+                    RobotState.model_validate(fields)
+                # pydantic-core's encoder of plain values: the bytes model_dump_json would
+                # write, several times faster than json.dumps (finiteness is checked above).
+                log.write_raw(topics[i], RobotState, pydantic_core.to_json(fields),
+                              log_time_ns=stamp, publish_time_ns=stamp, sequence=k)
             if progress is not None and k % 50 == 0:
                 progress(k, ticks)
         count = log.message_count

@@ -128,3 +128,15 @@ def test_stamping_refuses_what_is_not_an_unstamped_state() -> None:
         stamp_encoded_state(_state(3).model_dump_json().encode(), 5)
     with pytest.raises(ValueError, match="out of range"):
         stamp_encoded_state(_state(0).model_dump_json().encode(), -1)
+
+
+def test_a_simulated_log_s_states_are_the_bytes_the_model_itself_writes(tmp_path: Path) -> None:
+    scenario = Scenario.model_validate({"duration_s": 1.0})
+    out = tmp_path / "sim.mcap"
+    write_trace(out, simulate(scenario), scenario, "paper")
+    states = [m for m in LogReader(out).messages() if m.topic.endswith("/state")]
+    assert len(states) == 2 * 51
+    for m in states:
+        state = RobotState.model_validate_json(m.data)
+        assert m.data == state.model_dump_json().encode()
+        assert (m.sequence, m.publish_time_ns) == (state.seq, state.stamp_ns)
