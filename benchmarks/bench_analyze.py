@@ -18,8 +18,9 @@ Then, on that file:
   of another size, the time of ``analyze`` on a 6-message log, the start-up, plus the
   rest scaled linearly).
 * In this process, the steps of it: ``LogReader.messages()`` alone (read), the same plus
-  ``json.loads`` of every state (parse), ``supervisor.log_series.load_series`` (read,
-  parse and columns) and ``supervisor.analysis.analyze_series`` (reduce).
+  ``pydantic_core.from_json`` of every state (parse, as load_series does),
+  ``supervisor.log_series.load_series`` (read, parse and columns) and
+  ``supervisor.analysis.analyze_series`` (reduce).
 * Baseline: ``mcap.reader.make_reader(f).iter_messages()`` over every message without
   decoding, then the same plus ``json.loads`` of each payload. Ratios are over the
   latter.
@@ -52,6 +53,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pydantic_core
 from mcap.reader import make_reader
 
 from benchmarks.bench_lockstep import die_with_parent, kill_group
@@ -240,7 +242,7 @@ def _log_reader(path: Path, decode_json: bool) -> int:
     n = 0
     for msg in LogReader(path).messages():
         if decode_json and msg.schema_name == "formation.RobotState":
-            json.loads(msg.data)
+            pydantic_core.from_json(msg.data)  # the parser load_series uses
         n += 1
     return n
 
@@ -314,7 +316,7 @@ def main() -> int:
         row("baseline: mcap make_reader().iter_messages()", base_iter_s)
         row("baseline: ... + json.loads of each payload", base_s)
         row("LogReader.messages() (read)", read_s)
-        row("... + json.loads of each state (read+parse)", parse_s)
+        row("... + from_json of each state (read+parse)", parse_s)
         row("load_series (read, parse, columns)", load_s)
         row("analyze_series (reduce)", reduce_s)
         row("load_series + analyze_series, in process", load_s + reduce_s)
@@ -325,7 +327,7 @@ def main() -> int:
               f"({run.max_rss_b / messages:.0f} B per message); {len(report['followers'])} "
               f"followers, {len(report['topics'])} topics reported")
         print(f"split of load_series per message: read {1e6 * read_s / messages:.1f} us, "
-              f"json.loads {1e6 * (parse_s - read_s) / messages:.1f} us, the rest (key "
+              f"from_json {1e6 * (parse_s - read_s) / messages:.1f} us, the rest (key "
               f"parsing, rows, arrays, true errors) {1e6 * (load_s - parse_s) / messages:.1f} us")
         print(f"formation analyze of a 6-message log (start-up: interpreter, imports): "
               f"{fixed.wall_s:.2f} s; the 's per 1M' of the subprocess scales only the rest")

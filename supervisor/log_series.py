@@ -8,7 +8,6 @@ result says so.
 
 from __future__ import annotations
 
-import json
 import math
 from array import array
 from collections.abc import Callable
@@ -16,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pydantic_core
 from numpy.typing import NDArray
 
 from bus.keys import KeyInfo, parse_key
@@ -177,7 +177,7 @@ def load_series(
         if info is None or info.kind != "state" or info.name is None:
             continue
         try:
-            d = json.loads(msg.data)
+            d = pydantic_core.from_json(msg.data)  # json.loads, ~3x faster
             if d["robot_id"] != info.name:
                 raise ValueError("a state on another robot's key")
             pose = d["pose"]
