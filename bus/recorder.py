@@ -1,10 +1,9 @@
 """The recorder process: every message of a fleet into an MCAP file, nothing lost.
 
 Zenoh callbacks only stamp the receipt time and queue the bytes; one writer thread
-takes what is queued every ``_POLL_S`` (a batch per wake-up instead of a wake-up per
-message; the receipt times are the callbacks'), validates, writes and flushes at least
-every ``flush_interval_s``, so a crash loses at most that much. On shutdown the queue is
-drained and the file finished with its summary and index.
+validates, writes and flushes at least every ``flush_interval_s``, so a crash loses at
+most that much. On shutdown the queue is drained and the file finished with its
+summary and index.
 """
 
 from __future__ import annotations
@@ -26,8 +25,6 @@ from bus.session import ShutdownFlag, client_config, open_session
 __all__ = ["Recorder", "RecorderStats", "run_recorder"]
 
 log = logging.getLogger("formation.record")
-
-_POLL_S = 0.01
 
 
 @dataclass
@@ -53,7 +50,6 @@ class Recorder:
         self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
         self._writer = LogWriter(path)
         self._scenario_stored = False
-        self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._thread.start()
         self._subscriber = session.declare_subscriber(fleet_pattern(fleet), self._on_sample)
@@ -87,14 +83,13 @@ class Recorder:
     def _drain(self) -> None:
         last_flush = time.monotonic()
         while True:
-            self._stopping.wait(_POLL_S)
-            while True:
-                try:
-                    item = self._queue.get_nowait()
-                except queue.Empty:
-                    break
-                if item is None:  # stop() queues it after the last sample
-                    return
+            try:
+                item = self._queue.get(timeout=self._flush_interval_s / 2)
+            except queue.Empty:
+                item = ()  # type: ignore[assignment]
+            if item is None:
+                return
+            if item:
                 self._write(*item)
             now = time.monotonic()
             if now - last_flush >= self._flush_interval_s:
@@ -106,7 +101,6 @@ class Recorder:
         self._token.undeclare()
         self._subscriber.undeclare()
         self._queue.put(None)
-        self._stopping.set()
         self._thread.join()
         self._writer.close()
         return self.stats
