@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import json
 import signal
 import socket
 import subprocess
@@ -22,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TextIO
 
+import pydantic_core
 import zenoh
 
 from bus.access import FleetIdentities, write_secure_configs
@@ -128,7 +128,7 @@ class _Watch:
         if info is None or info.name is None:
             return
         try:
-            state = json.loads(sample.payload.to_bytes())
+            state = pydantic_core.from_json(sample.payload.to_bytes())  # ~3x json.loads
             t = float(state["sim_time_s"])
             err = state.get("error")
             e = None if err is None else float(
