@@ -57,6 +57,7 @@ import pydantic_core
 from mcap.reader import make_reader
 
 from benchmarks.bench_lockstep import die_with_parent, kill_group
+from benchmarks.common import script_main
 from benchmarks.fleets import wedge_fleet
 from bus.keys import scenario_key, start_key, state_key
 from bus.messages import RobotState, ScenarioMessage, StartMessage, decode
@@ -272,7 +273,6 @@ def main() -> int:
     parser.add_argument("--timeout-s", type=float, default=300.0,
                         help="longest the analyze subprocess may take (default 300)")
     args = parser.parse_args()
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # so the finally blocks run
     if args.robots < 2 or args.ticks < 2:
         parser.error("expected --robots >= 2 and --ticks >= 2")
     print(f"machine: {os.cpu_count()} cores; {args.robots} robots x {args.ticks} ticks")
@@ -353,8 +353,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # SIGINT or SIGTERM, after the finally blocks stopped our processes
-        print("interrupted", file=sys.stderr)
-        sys.exit(130)
+    script_main(main)

@@ -40,6 +40,7 @@ import numpy as np
 import zenoh
 
 from benchmarks.bench_lockstep import die_with_parent, free_endpoint, kill_group
+from benchmarks.common import paced_ticks, script_main
 from bus.keys import alive_key, start_key, state_key
 from bus.messages import RobotState, StartMessage, decode
 from bus.session import client_config, open_session
@@ -172,20 +173,11 @@ def _payload(stamp_ns: int, size: int) -> bytes:
 def _publish(connect: str, key: str, rate_hz: float, count: int, size: int) -> int:
     """Put ``count`` payloads of ``size`` bytes at ``rate_hz``, paced as a robot paces its
     ticks (sleep to the deadline, then stamp and send)."""
-    period_ns = round(1e9 / rate_hz)
-    pause = threading.Event()
     with open_session(client_config(connect)) as session:
         publisher = session.declare_publisher(key)
         start_ns = time.time_ns() + round(START_LEAD_S * 1e9)
-        k = 0
-        while k < count:
-            deadline_ns = start_ns + k * period_ns
-            now = time.time_ns()
-            if now < deadline_ns:
-                pause.wait((deadline_ns - now) / 1e9)
-                continue
+        for _ in paced_ticks(start_ns, round(1e9 / rate_hz), count):
             publisher.put(_payload(time.time_ns(), size))
-            k += 1
         publisher.undeclare()
     return 0
 
@@ -404,7 +396,6 @@ def main() -> int:
     parser.add_argument("--timeout-s", type=float, help=hidden)
     parser.add_argument("--out", type=Path, help=hidden)
     args = parser.parse_args()
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # so the finally blocks run
     if args.role == "receive":
         return _receive(args.connect, args.key, args.mode, args.count, args.timeout_s, args.out)
     if args.role == "publish":
@@ -415,8 +406,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # SIGINT or SIGTERM, after the finally blocks stopped our processes
-        print("interrupted", file=sys.stderr)
-        sys.exit(130)
+    script_main(main)

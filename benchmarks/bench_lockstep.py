@@ -31,6 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from benchmarks.common import script_main
 from benchmarks.fleets import wedge_fleet, wedge_fleet_toml
 from bus.keys import parse_key
 from bus.recording import LogReader
@@ -318,7 +319,6 @@ def main() -> int:
     parser.add_argument("--timeout-s", type=float, default=150.0,
                         help="longest a single run may take before it is stopped (default 150)")
     args = parser.parse_args()
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # so the finally blocks run
     if args.ticks < 2:
         parser.error("--ticks: expected at least 2")
     print(f"machine: {os.cpu_count()} cores; {args.ticks} ticks per run "
@@ -353,8 +353,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # SIGINT or SIGTERM, after the finally blocks stopped our processes
-        print("interrupted", file=sys.stderr)
-        sys.exit(130)
+    script_main(main)

@@ -41,6 +41,7 @@ from benchmarks.bench_lockstep import (
     role_of,
     run_formation,
 )
+from benchmarks.common import script_main
 from benchmarks.fleets import wedge_fleet_toml
 
 __all__ = ["main"]
@@ -271,7 +272,6 @@ def main() -> int:
     parser.add_argument("--poll-s", type=float, default=0.5,
                         help="how often /proc is read (default 0.5)")
     args = parser.parse_args()
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # so the finally blocks run
     if args.duration_s <= 0 or args.poll_s <= 0:
         parser.error("expected --duration-s > 0 and --poll-s > 0")
     print(f"machine: {os.cpu_count()} cores; real-time fleets of {args.duration_s:g} s, "
@@ -324,8 +324,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # SIGINT or SIGTERM, after the finally blocks stopped our processes
-        print("interrupted", file=sys.stderr)
-        sys.exit(130)
+    script_main(main)

@@ -36,10 +36,7 @@ import json
 import os
 import re
 import resource
-import signal
-import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +50,7 @@ from benchmarks.bench_lockstep import (
     robot_counts,
     run_formation,
 )
+from benchmarks.common import paced_ticks, script_main
 from benchmarks.fleets import wedge_fleet, wedge_fleet_toml
 from benchmarks.raw_fleet import RawFleet, run_raw_fleet
 from bus.keys import parse_key
@@ -108,6 +106,7 @@ class _Case:
 
 
 def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
+    scenario = wedge_fleet(robots, duration_s, path=PATH)
     scenario_path = tmp / f"wedge{robots}.toml"
     scenario_path.write_text(wedge_fleet_toml(robots, duration_s, path=PATH))
     record = tmp / f"wedge{robots}.mcap"
@@ -128,7 +127,7 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
     start: StartMessage | None = None
     period_ns = round(1e9 / RATE_HZ)
     offset_ns = {rid: round(phase * period_ns)
-                 for rid, phase in tick_phases(build_fleet(wedge_fleet(robots, 1.0))).items()}
+                 for rid, phase in tick_phases(build_fleet(scenario)).items()}
     stamps: list[tuple[int, int]] = []
     for msg in LogReader(record).messages():
         info = parse_key(msg.topic)
@@ -150,7 +149,7 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
                                  start.start_ns + round((duration_s - END_MARGIN_S) * 1e9))
     report = analyze_series(record, load_series(record))
     finals = [f.final_error_m for f in report.followers]
-    ideal = simulate(wedge_fleet(robots, duration_s, path=PATH), sampled=True).error[-1]
+    ideal = simulate(scenario, sampled=True).error[-1]
     ideal_finals = np.hypot(ideal[:, 0], ideal[:, 1])
     ideal_finals = ideal_finals[~np.isnan(ideal_finals)]
     ticks = max(1, int(np.floor(duration_s * RATE_HZ + 1e-9)))
@@ -188,26 +187,13 @@ def _state_bytes() -> int:
     return len(state.model_dump_json().encode())
 
 
-_STATE_BYTES = _state_bytes()
-
 
 def _bare_loop_lateness_ns(duration_s: float) -> list[int]:
     """Wake-up lateness of a loop paced like a robot's, with no work and no bus."""
     period_ns = round(1e9 / RATE_HZ)
-    pause = threading.Event()
-    start_ns = time.time_ns() + period_ns
-    ticks = max(1, int(duration_s * RATE_HZ))
-    lateness: list[int] = []
-    k = 0
-    while k < ticks:
-        deadline_ns = start_ns + k * period_ns
-        now = time.time_ns()
-        if now < deadline_ns:
-            pause.wait((deadline_ns - now) / 1e9)
-            continue
-        lateness.append(now - deadline_ns)
-        k += 1
-    return lateness
+    ticks = paced_ticks(time.time_ns() + period_ns, period_ns,
+                        max(1, int(duration_s * RATE_HZ)))
+    return [woke_ns - due_ns for _, due_ns, woke_ns in ticks]
 
 
 def main() -> int:
@@ -222,7 +208,6 @@ def main() -> int:
     parser.add_argument("--timeout-s", type=float, default=120.0,
                         help="longest a single run may take before it is stopped (default 120)")
     args = parser.parse_args()
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # so the finally blocks run
     if args.duration_s <= SETTLE_S + END_MARGIN_S:
         parser.error(f"--duration-s: expected more than {SETTLE_S + END_MARGIN_S:g}")
     cores = os.cpu_count() or 1
@@ -242,11 +227,12 @@ def main() -> int:
           f"{'lateness p50/p99/max ms':>24} {'own CPU':>7}  converged < 5 mm: live | ideal "
           "(worst final error)")
     cases: list[_Case] = []
+    state_bytes = _state_bytes()
     with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
         for n in args.robots:
             try:
                 raw: RawFleet = run_raw_fleet(
-                    n, args.duration_s, rate_hz=RATE_HZ, size=_STATE_BYTES,
+                    n, args.duration_s, rate_hz=RATE_HZ, size=state_bytes,
                     late_fraction=LATE_FRACTION, settle_s=SETTLE_S, end_margin_s=END_MARGIN_S)
                 c = _case(n, args.duration_s, Path(tmp), args.timeout_s)
             except RuntimeError as exc:
@@ -278,8 +264,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # SIGINT or SIGTERM, after the finally blocks stopped our processes
-        print("interrupted", file=sys.stderr)
-        sys.exit(130)
+    script_main(main)

@@ -51,6 +51,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from benchmarks.bench_lockstep import die_with_parent, free_endpoint, kill_group
+from benchmarks.common import script_main
 from bus.keys import alive_key, alive_pattern, fleet_pattern, state_key
 from bus.messages import (
     ErrorState,
@@ -634,7 +635,6 @@ def main() -> int:
     parser.add_argument("--ids", help=hidden)
     parser.add_argument("--out", type=Path, help=hidden)
     args = parser.parse_args()
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # so the finally blocks run
     if args.role == "publish":
         return _publish(args.connect, args.ids.split(","), args.rates[0], args.duration_s,
                         args.out)
@@ -646,8 +646,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # SIGINT or SIGTERM, after the finally blocks stopped our processes
-        print("interrupted", file=sys.stderr)
-        sys.exit(130)
+    script_main(main)

@@ -33,6 +33,7 @@ from pathlib import Path
 import zenoh
 
 from benchmarks.bench_lockstep import die_with_parent, free_endpoint, kill_group
+from benchmarks.common import paced_ticks, script_main
 from benchmarks.fleets import wedge_fleet
 from bus.session import client_config, open_session
 from robots.fleet import build_fleet, tick_phases
@@ -77,28 +78,24 @@ def _child_robot(args: argparse.Namespace) -> int:
         window = (start_ns + round(args.settle_s * 1e9),
                   start_ns + round((args.duration_s - args.end_margin_s) * 1e9))
         payload = b"x" * args.size
-        pause = threading.Event()
-        cpu = {"from": 0.0, "to": 0.0}
-        late = got = k = 0
-        while k < ticks:
-            due = first_ns + k * period_ns
-            now = time.time_ns()
-            if now < due:
-                pause.wait((due - now) / 1e9)
-                continue
-            if not cpu["from"] and now >= window[0]:
-                cpu["from"] = _cpu_s()
-            if not cpu["to"] and now >= window[1]:
-                cpu["to"] = _cpu_s()
+        cpu_from: float | None = None
+        cpu_to: float | None = None
+        late = got = 0
+        for _, due_ns, woke_ns in paced_ticks(first_ns, period_ns, ticks):
+            if cpu_from is None and woke_ns >= window[0]:
+                cpu_from = _cpu_s()
+            if cpu_to is None and woke_ns >= window[1]:
+                cpu_to = _cpu_s()
             if ring is not None:
                 while ring.try_recv() is not None:
                     got += 1
             pub.put(payload)
-            if time.time_ns() - due > args.late_fraction * period_ns:
+            if time.time_ns() - due_ns > args.late_fraction * period_ns:
                 late += 1
-            k += 1
+        if cpu_from is None or cpu_to is None:
+            raise RuntimeError("the run ended before its CPU window did")
         window_s = (window[1] - window[0]) / 1e9
-        print(json.dumps({"cpu_s_per_s": (cpu["to"] - cpu["from"]) / window_s,
+        print(json.dumps({"cpu_s_per_s": (cpu_to - cpu_from) / window_s,
                           "ticks": ticks, "late": late, "got": got}), flush=True)
     return 0
 
@@ -121,8 +118,7 @@ def _child_sink(args: argparse.Namespace) -> int:
         c0 = _cpu_s()
         time.sleep(max(0.0, (window[1] - time.time_ns()) / 1e9))
         c1 = _cpu_s()
-        # Until the robots are done (they print and exit), then a quiet second for the last.
-        time.sleep(max(0.0, (start_ns - time.time_ns()) / 1e9 + args.duration_s + 1.0))
+        sys.stdin.readline()  # the parent's word that every robot has reported
         with lock:
             received = count[0]
         print(json.dumps({"cpu_s_per_s": (c1 - c0) / ((window[1] - window[0]) / 1e9),
@@ -180,7 +176,12 @@ def run_raw_fleet(robots: int, duration_s: float, *, rate_hz: float, size: int,
             assert proc.stdin is not None
             proc.stdin.write(f"{start_ns}\n")
             proc.stdin.flush()
-        reports = [json.loads(_read_line(proc, "a raw process")) for proc in children]
+        sink, robot_procs = children[0], children[1:]
+        bots = [json.loads(_read_line(proc, "a raw robot")) for proc in robot_procs]
+        assert sink.stdin is not None
+        sink.stdin.write("done\n")
+        sink.stdin.flush()
+        sunk = json.loads(_read_line(sink, "the raw sink"))
         for proc in children:
             proc.wait(timeout=30)
     finally:
@@ -188,13 +189,12 @@ def run_raw_fleet(robots: int, duration_s: float, *, rate_hz: float, size: int,
             if proc.poll() is None:
                 kill_group(proc.pid, signal.SIGKILL)
                 proc.wait()
-    sink, bots = reports[0], reports[1:]
     return RawFleet(
         robots=robots,
         robot_cpu_s_per_s=sum(r["cpu_s_per_s"] for r in bots),
-        sink_cpu_s_per_s=sink["cpu_s_per_s"],
+        sink_cpu_s_per_s=sunk["cpu_s_per_s"],
         ticks=sum(r["ticks"] for r in bots), late=sum(r["late"] for r in bots),
-        received=sink["received"],
+        received=sunk["received"],
     )
 
 
@@ -222,7 +222,6 @@ def main() -> int:
         return _child_robot(args)
     if args.role == "sink":
         return _child_sink(args)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
     r = run_raw_fleet(args.robots, args.duration_s, rate_hz=50.0, size=400,
                       late_fraction=0.25, settle_s=1.0, end_margin_s=0.5)
     print(f"raw zenoh, {r.robots} robots on {os.cpu_count()} cores: "
@@ -233,4 +232,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    script_main(main)

@@ -23,6 +23,8 @@ from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 
+from benchmarks.common import script_main
+
 __all__ = ["main"]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -171,7 +173,6 @@ def main() -> int:
     parser.add_argument("--timeout-s", type=float,
                         help="longest one script may run (default 180 with --quick, else 600)")
     args = parser.parse_args()
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
     names = _scripts()
     if args.only:
         wanted = [n.strip() for n in args.only.split(",") if n.strip()]
@@ -191,4 +192,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    script_main(main)
