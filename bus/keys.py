@@ -11,6 +11,7 @@ Layout, all under ``formation/<fleet>/``:
 * ``supervisor/status``   queryable: the fleet's health
 * ``supervisor/resume/<id>`` queryable: what a restarted robot needs to rejoin
 * ``alive/<role>/<id>``   liveliness tokens (never carry samples)
+* ``alive/settle``        no token: asked about only to make a round trip through the router
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ __all__ = [
     "resume_key",
     "resume_pattern",
     "scenario_key",
+    "settle_key",
     "start_key",
     "state_key",
     "state_pattern",
@@ -108,6 +110,12 @@ def alive_key(fleet: str, role: str, name: str) -> str:
 
 def alive_pattern(fleet: str) -> str:
     return f"{ROOT}/{_checked(fleet, 'fleet')}/alive/**"
+
+
+def settle_key(fleet: str) -> str:
+    """What a process of ``fleet`` asks the router about before it closes its session or
+    stops receiving (``bus.session.settle``): a liveliness key no token ever has."""
+    return f"{ROOT}/{_checked(fleet, 'fleet')}/alive/settle"
 
 
 @dataclass(frozen=True)

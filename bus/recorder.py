@@ -17,10 +17,10 @@ from pathlib import Path
 
 import zenoh
 
-from bus.keys import alive_key, fleet_pattern
+from bus.keys import alive_key, fleet_pattern, settle_key
 from bus.messages import MessageError, ScenarioMessage, decode
 from bus.recording import LogWriter, message_type_for_topic
-from bus.session import ShutdownFlag, client_config, open_session
+from bus.session import ShutdownFlag, client_config, open_session, settle
 
 __all__ = ["Recorder", "RecorderStats", "run_recorder"]
 
@@ -48,6 +48,7 @@ class Recorder:
         self.stats = RecorderStats()
         self._flush_interval_s = flush_interval_s
         self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
+        self._session = session
         self._writer = LogWriter(path)
         self._scenario_stored = False
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
@@ -97,7 +98,13 @@ class Recorder:
                 last_flush = now
 
     def stop(self) -> RecorderStats:
-        """Stop receiving, write what is queued, finish the file."""
+        """Stop receiving, write what is queued, finish the file.
+
+        It settles first (``bus.session.settle``), which gives what the router is still
+        handing it (a replay's or a fleet's last messages) time to come in. Zenoh orders
+        the answer after none of it, so this narrows the window without closing it:
+        whoever must have every message waits for it before stopping the recorder."""
+        settle(self._session, settle_key(self.fleet))
         self._token.undeclare()
         self._subscriber.undeclare()
         self._queue.put(None)

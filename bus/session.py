@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -30,6 +31,7 @@ __all__ = [
     "client_config",
     "open_session",
     "router_config",
+    "settle",
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -118,14 +120,33 @@ def _open_interruptibly(config: zenoh.Config, shutdown: ShutdownFlag) -> zenoh.S
     return session
 
 
+def settle(session: zenoh.Session, key: str, timeout_s: float = 1.0) -> bool:
+    """Make a round trip through the router, as a liveliness query on ``key`` (a fleet's
+    ``bus.keys.settle_key``, which its members may ask about under access control); True
+    if it came back within ``timeout_s``.
+
+    A process that closes its session right after publishing can lose its last
+    messages: ``formation replay --rate 0`` of a 404-message run, recorded again, lost
+    its last 202 in about half the tries, and none in 24 tries with this round trip
+    before the close. The recorder also settles before it stops receiving
+    (``bus.recorder.Recorder.stop``). About a millisecond; immediate when the router is
+    gone.
+    """
+    started = time.monotonic()
+    for _ in session.liveliness().get(key, timeout=timeout_s):
+        pass  # no token has this key; the iteration ends at the router's final answer
+    return time.monotonic() - started < timeout_s
+
+
 @contextmanager
 def open_session(
-    config: zenoh.Config, shutdown: ShutdownFlag | None = None
+    config: zenoh.Config, shutdown: ShutdownFlag | None = None, *, settle_on: str | None = None
 ) -> Iterator[zenoh.Session]:
     """Open a session and always close it, so no callback thread outlives the process.
 
     With ``shutdown``, a SIGINT/SIGTERM while waiting for the router raises
-    ``ShutdownBeforeOpenError`` instead of waiting on.
+    ``ShutdownBeforeOpenError`` instead of waiting on. With ``settle_on`` (a key), the
+    session settles (``settle``) before it closes, so nothing it published is lost.
     """
     try:
         session = zenoh.open(config) if shutdown is None else _open_interruptibly(
@@ -137,6 +158,8 @@ def open_session(
     try:
         yield session
     finally:
+        if settle_on is not None:
+            settle(session, settle_on)
         session.close()
 
 

@@ -23,7 +23,15 @@ import numpy as np
 import zenoh
 
 from bus.impairment import DelayLine, LinkImpairment
-from bus.keys import alive_key, command_key, resume_key, start_key, state_key, tick_key
+from bus.keys import (
+    alive_key,
+    command_key,
+    resume_key,
+    settle_key,
+    start_key,
+    state_key,
+    tick_key,
+)
 from bus.messages import (
     FormationCommand,
     MessageError,
@@ -497,7 +505,8 @@ def run_robot(
 ) -> int:
     """Run robot ``robot_id`` until the run ends or SIGINT/SIGTERM; returns an exit code."""
     shutdown = ShutdownFlag()
-    with open_session(client_config(connect, extra_config=zenoh_config), shutdown) as session:
+    with open_session(client_config(connect, extra_config=zenoh_config), shutdown,
+                      settle_on=settle_key(fleet)) as session:
         node = RobotNode(scenario, robot_id, session, fleet, shutdown)
         try:
             return node.run()

@@ -26,6 +26,7 @@ from bus.keys import (
     request_key,
     resume_pattern,
     scenario_key,
+    settle_key,
     start_key,
     state_pattern,
     status_key,
@@ -467,7 +468,8 @@ def run_supervisor(
 ) -> int:
     """Wait for the fleet, start it, run it to the end; returns an exit code."""
     shutdown = ShutdownFlag()
-    with open_session(client_config(connect, extra_config=zenoh_config), shutdown) as session:
+    with open_session(client_config(connect, extra_config=zenoh_config), shutdown,
+                      settle_on=settle_key(fleet)) as session:
         sup = Supervisor(scenario, session, fleet, shutdown, lockstep=lockstep,
                          duration_s=duration_s, wait_for_recorder=wait_for_recorder)
         try:

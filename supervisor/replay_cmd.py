@@ -10,12 +10,21 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from bus.keys import parse_key, settle_key
 from bus.recording import LogReader
 from bus.replay import ReplayPlan, replay
 from bus.session import ShutdownFlag, client_config, open_session
 from supervisor.progress import Progress
 
 __all__ = ["run_replay"]
+
+
+def _settle_key_for(plan: ReplayPlan) -> str:
+    """The key to settle on before closing: the target fleet's, else the first message's
+    own (any key makes the round trip when the router has no access control)."""
+    first = plan.key_for(plan.messages[0].topic)
+    info = parse_key(first)
+    return settle_key(info.fleet) if info is not None else first
 
 
 def run_replay(
@@ -41,7 +50,8 @@ def run_replay(
     publishers: dict[str, zenoh.Publisher] = {}
     all_late: list[int] = []
     rounds = 0
-    with open_session(client_config(connect, extra_config=zenoh_config), shutdown) as session:
+    config = client_config(connect, extra_config=zenoh_config)
+    with open_session(config, shutdown, settle_on=_settle_key_for(plan)) as session:
 
         def publish(key: str, data: bytes) -> None:
             pub = publishers.get(key)

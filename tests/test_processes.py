@@ -12,9 +12,9 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from bus.keys import alive_key, state_key
+from bus.keys import alive_key, settle_key, state_key
 from bus.messages import Pose2D, RobotState, Twist2D, WheelSpeeds
-from bus.session import client_config
+from bus.session import client_config, settle
 from fleet_helpers import free_endpoint, wait_alive
 
 
@@ -40,9 +40,7 @@ def test_a_recorder_started_before_its_router_waits_and_then_records(tmp_path: P
             )
             session.put(state_key("early", "r"), state.model_dump_json().encode())
             session.put(state_key("other", "r"), state.model_dump_json().encode())
-            # A round trip through the router before closing: what was queued behind it has
-            # left this session (closing right after a put can drop it).
-            list(session.liveliness().get(alive_key("early", "recorder", "recorder")))
+            assert settle(session, settle_key("early"))  # what the processes do before closing
         recorder.send_signal(signal.SIGINT)
         assert recorder.wait(timeout=10) == 0
     finally:

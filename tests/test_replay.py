@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from bus.recording import LoggedMessage, LogReader
 from bus.replay import ReplayError, ReplayPlan, TopicFilter, replay
 from bus.session import client_config
 from fleet_helpers import free_endpoint, wait_alive
+from robots.errors import LogError
 
 
 def _msg(topic: str, t_ms: int) -> LoggedMessage:
@@ -79,8 +81,19 @@ def test_bad_replay_options_are_rejected_with_the_option_named(
         ReplayPlan.build([_msg("a", 0)], **kwargs)  # type: ignore[arg-type]
 
 
-def _record_replay(src: Path, out: Path, fleet: str, *replay_args: str) -> None:
-    """Start a router and a recorder of ``fleet``, replay ``src`` into it, finish."""
+def _recorded_count(path: Path) -> int:
+    """Complete messages in a recording that may still be being written."""
+    try:
+        return sum(1 for _ in LogReader(path).messages())
+    except LogError:  # not created, or its first bytes not written yet
+        return 0
+
+
+def _record_replay(
+    src: Path, out: Path, fleet: str, expected: int, *replay_args: str
+) -> None:
+    """Start a router and a recorder of ``fleet``, replay ``src`` into it, and once the
+    recorder's file holds ``expected`` messages (it flushes every 0.5 s), stop it."""
     endpoint = free_endpoint()
     procs = [subprocess.Popen([sys.executable, "-m", "supervisor.cli", "router", "--listen",
                                endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
@@ -96,6 +109,12 @@ def _record_replay(src: Path, out: Path, fleet: str, *replay_args: str) -> None:
              *replay_args], capture_output=True, text=True, timeout=120)
         assert result.returncode == 0, result.stdout + result.stderr
         assert "lateness against the schedule" in result.stdout or "0" in replay_args
+        # The recorder is stopped only once it has everything, so a message the replay lost
+        # fails the comparison below instead of a stop that came too early.
+        deadline = time.monotonic() + 30.0
+        while (count := _recorded_count(out)) < expected and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert count <= expected, f"recorded {count} messages, more than the {expected} sent"
         recorder.send_signal(signal.SIGINT)
         assert recorder.wait(timeout=20) == 0
     finally:
@@ -127,8 +146,9 @@ def test_a_replay_at_rate_4_recorded_again_holds_the_same_messages_in_a_quarter_
     recorded_run: Path, tmp_path: Path
 ) -> None:
     again = tmp_path / "again.mcap"
-    _record_replay(recorded_run, again, "paper", "--rate", "4")
-    original, replayed = _messages(recorded_run), _messages(again)
+    original = _messages(recorded_run)
+    _record_replay(recorded_run, again, "paper", len(original), "--rate", "4")
+    replayed = _messages(again)
     assert [(t, d) for t, d, _ in replayed] == [(t, d) for t, d, _ in original]
     span = (original[-1][2] - original[0][2]) / 1e9
     replay_span = (replayed[-1][2] - replayed[0][2]) / 1e9
@@ -139,10 +159,10 @@ def test_a_filtered_replay_onto_another_fleet_holds_only_those_topics_under_the_
     recorded_run: Path, tmp_path: Path
 ) -> None:
     again = tmp_path / "remapped.mcap"
-    _record_replay(recorded_run, again, "ghost", "--rate", "0", "--fleet", "ghost",
-                   "--topics", "formation/paper/robot/leader/**")
     original = [d for t, d, _ in _messages(recorded_run)
                 if t == "formation/paper/robot/leader/state"]
+    _record_replay(recorded_run, again, "ghost", len(original), "--rate", "0", "--fleet",
+                   "ghost", "--topics", "formation/paper/robot/leader/**")
     replayed = _messages(again)
     assert {t for t, _, _ in replayed} == {"formation/ghost/robot/leader/state"}
     assert [d for _, d, _ in replayed] == original
@@ -158,5 +178,5 @@ def test_replay_of_a_file_cut_short_sends_its_complete_part_and_says_so(
     complete = list(reader.messages())
     assert reader.truncated
     again = tmp_path / "from_cut.mcap"
-    _record_replay(cut, again, "paper", "--rate", "0")
+    _record_replay(cut, again, "paper", len(complete), "--rate", "0")
     assert [(m.topic, m.data) for m in complete] == [(t, d) for t, d, _ in _messages(again)]
