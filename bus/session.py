@@ -9,6 +9,7 @@ and gossip are off, so fleets on different ports never find each other.
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import threading
 import time
@@ -33,6 +34,11 @@ __all__ = [
     "router_config",
     "settle",
 ]
+
+log = logging.getLogger("formation.session")
+
+WAITING_NOTICE_S = 1.0
+"""A client still waiting for its router after this long says so, once, naming it."""
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_LEASE_MS = 3000
@@ -109,11 +115,16 @@ def _open_interruptibly(config: zenoh.Config, shutdown: ShutdownFlag) -> zenoh.S
 
     thread = threading.Thread(target=opener, name="zenoh-open", daemon=True)
     thread.start()
+    notice_at = time.monotonic() + WAITING_NOTICE_S
     while thread.is_alive():
         if shutdown.wait(0.05):
             raise ShutdownBeforeOpenError(
                 f"{shutdown.signal_name} while waiting for the router; nothing was started"
             )
+        if notice_at and time.monotonic() >= notice_at:
+            notice_at = 0.0
+            log.warning("waiting for the router at %s (is `formation router` running?)",
+                        ", ".join(json.loads(config.get_json("connect/endpoints"))) or "?")
     if "error" in result:
         raise result["error"]
     session: zenoh.Session = result["session"]

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -101,24 +103,29 @@ def test_a_process_still_waiting_for_its_router_ends_at_once_on_sigterm(
     args = {"record": ["record", str(tmp_path / "x.mcap")], "robot": ["robot", "--id", "leader"],
             "supervisor": ["supervisor"]}[verb]
     # Nothing listens on this endpoint; the process waits for a router that never comes.
+    endpoint = free_endpoint()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "supervisor.cli", *args, "--connect", free_endpoint()],
+        [sys.executable, "-m", "supervisor.cli", *args, "--connect", endpoint],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
     try:
-        tasks = Path(f"/proc/{proc.pid}/task")
-        deadline = time.monotonic() + 30
-        # Wait until it is inside the wait (its opener thread exists), bounded.
-        while time.monotonic() < deadline and proc.poll() is None:
-            names = []
-            for t in tasks.iterdir() if tasks.exists() else []:
-                try:
-                    names.append((t / "comm").read_text().strip())
-                except OSError:
-                    continue
-            if "zenoh-open" in names:
-                break
-            time.sleep(0.02)  # polling inside a bounded wait, not a synchronisation
+        # It says, after a second, that it is waiting and for which router.
+        assert proc.stderr is not None
+        stderr = proc.stderr
+        lines: queue.Queue[str] = queue.Queue()
+        seen: list[str] = []
+
+        def read() -> None:
+            for line in stderr:
+                seen.append(line)
+                lines.put(line)
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        notice = ""
+        while "waiting for the router at" not in notice:
+            notice = lines.get(timeout=30)
+        assert endpoint in notice
         t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(timeout=10)
@@ -127,7 +134,7 @@ def test_a_process_still_waiting_for_its_router_ends_at_once_on_sigterm(
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    reader.join(timeout=10)
     assert code == 0
     assert elapsed < 1.0
-    assert proc.stderr is not None
-    assert "while waiting for the router" in proc.stderr.read()
+    assert "while waiting for the router" in "".join(seen)
