@@ -77,6 +77,7 @@ def access_control(fleet: str, ids: FleetIdentities) -> dict[str, Any]:
               [f"{base}/supervisor/**", f"{base}/clock/start"]),
         _rule("operator-asks", ["ingress"], ["query"],
               [f"{base}/supervisor/request", f"{base}/supervisor/status"]),
+        _rule("launcher-asks", ["ingress"], ["query"], [f"{base}/supervisor/status"]),
     ]
     subjects = [
         {"id": "supervisor", "zids": [ids.supervisor]},
@@ -87,7 +88,8 @@ def access_control(fleet: str, ids: FleetIdentities) -> dict[str, Any]:
     policies = [
         {"rules": ["member", "deliver", "supervisor-says", "supervisor-answers"],
          "subjects": ["supervisor"]},
-        {"rules": ["member", "deliver"], "subjects": ["recorder", "launcher"]},
+        {"rules": ["member", "deliver"], "subjects": ["recorder"]},
+        {"rules": ["member", "deliver", "launcher-asks"], "subjects": ["launcher"]},
         {"rules": ["deliver", "operator-asks"], "subjects": ["operator"]},
     ]
     for robot_id, zid in ids.robots.items():

@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TextIO
 
-import pydantic_core
 import zenoh
 
 from bus.access import FleetIdentities, write_secure_configs
-from bus.keys import alive_pattern, parse_key, state_pattern
+from bus.keys import alive_pattern, status_key
+from bus.messages import FleetStatus, MessageError, decode
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.errors import FormationError
 from robots.scenario import Scenario, load_scenario
@@ -34,6 +34,9 @@ __all__ = ["LaunchError", "LaunchOptions", "run_fleet"]
 
 STOP_GRACE_S = 3.0
 """How long a child may take to exit after SIGTERM/SIGINT before it is killed."""
+
+STATUS_TIMEOUT_S = 0.25
+"""How long a progress line waits for the supervisor's status (it answers in milliseconds)."""
 
 
 class LaunchError(FormationError, RuntimeError):
@@ -101,19 +104,21 @@ def _check_listen(endpoint: str) -> None:
 
 
 class _Watch:
-    """The launcher's own view of the fleet, from a zenoh client session."""
+    """The launcher's own view of the fleet, from a zenoh client session: who is alive
+    (liveliness) and, for the progress line, the supervisor's status, asked for once a
+    line. Subscribing to every state instead cost the launcher more CPU than the recorder."""
 
     def __init__(self, session: zenoh.Session, fleet: str, *, progress: bool) -> None:
         self.alive: set[str] = set()
         self.sim_time_s = 0.0
         self.errors_m: dict[str, float] = {}
         self.lock = threading.Lock()
+        self._session = session
+        self._status_key = status_key(fleet) if progress else None
         self._handles = [
             session.liveliness().declare_subscriber(alive_pattern(fleet), self._on_alive,
                                                     history=True),
         ]
-        if progress:  # parsing every state costs CPU the robots could use
-            self._handles.append(session.declare_subscriber(state_pattern(fleet), self._on_state))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -123,24 +128,31 @@ class _Watch:
             else:
                 self.alive.discard(key)
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        info = parse_key(str(sample.key_expr))
-        if info is None or info.name is None:
-            return
-        try:
-            state = pydantic_core.from_json(sample.payload.to_bytes())  # ~3x json.loads
-            t = float(state["sim_time_s"])
-            err = state.get("error")
-            e = None if err is None else float(
-                (float(err["ex_m"]) ** 2 + float(err["ey_m"]) ** 2) ** 0.5)
-        except (ValueError, KeyError, TypeError):
-            return
-        with self.lock:
-            self.sim_time_s = max(self.sim_time_s, t)
-            if e is not None:
-                self.errors_m[info.name] = e
+    def ask_status(self, timeout_s: float = STATUS_TIMEOUT_S) -> bool:
+        """Take in the supervisor's status; False, keeping the last one, when it does not
+        answer (not up yet, busy, or done) within ``timeout_s``."""
+        if self._status_key is None:
+            return False
+        fresh = False
+        for reply in self._session.get(self._status_key, timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            try:
+                status = decode(FleetStatus, reply.ok.payload.to_bytes())
+            except MessageError:
+                continue
+            times = [r.sim_time_s for r in status.robots if r.sim_time_s is not None]
+            with self.lock:
+                self.sim_time_s = max([self.sim_time_s, *times])
+                self.errors_m.update({r.robot_id: r.position_error_m for r in status.robots
+                                      if r.position_error_m is not None})
+            fresh = True
+        return fresh
 
-    def line(self, duration_s: float) -> str:
+    def line(self, duration_s: float) -> str | None:
+        """The progress line, or None when the supervisor gave no fresh status."""
+        if not self.ask_status():
+            return None
         with self.lock:
             errors = sorted(self.errors_m.items(), key=lambda kv: -kv[1])
             t = self.sim_time_s
@@ -326,8 +338,9 @@ def run_fleet(opts: LaunchOptions) -> int:
                     if not opts.quiet and now - last_line >= (0.2 if tty else 2.0):
                         last_line = now
                         text = watch.line(duration_s)
-                        print(("\r\x1b[2K" + text) if tty else text, end="" if tty else "\n",
-                              file=out, flush=True)
+                        if text is not None:
+                            print(("\r\x1b[2K" + text) if tty else text,
+                                  end="" if tty else "\n", file=out, flush=True)
             finally:
                 watch.close()
     finally:

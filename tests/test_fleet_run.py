@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import re
 import signal
 import subprocess
 import sys
@@ -206,3 +208,24 @@ def test_two_fleets_on_different_ports_do_not_hear_each_other(
         with path.open("rb") as f:
             topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
         assert topics and all(t.startswith(f"formation/{name}/") for t in topics), topics
+
+
+def test_the_progress_line_shows_what_the_follower_published_also_with_secure(
+    tmp_path: Path, write_scenario: Callable[[str], Path]
+) -> None:
+    """The launcher's progress line comes from the supervisor's status (under ``--secure``
+    the launcher may ask for it): its sim time advances, and each follower error it shows
+    is one the follower published within a tick of that time."""
+    record = tmp_path / "progress.mcap"
+    endpoint = free_endpoint()
+    result = formation("run", str(write_scenario(PAPER_GAINS_15)), "--duration-s", "5",
+                       "--record", str(record), "--listen", endpoint, "--secure")
+    assert result.returncode == 0, result.stdout + result.stderr
+    shown = [(float(m[1]), float(m[2])) for m in re.finditer(
+        r"^t = +([0-9.]+)/5\.00 s  follower ([0-9.]+) mm$", result.stdout, re.MULTILINE)]
+    assert len(shown) >= 2, result.stdout  # a line every 2 s when not on a terminal
+    assert all(b[0] > a[0] for a, b in itertools.pairwise(shown)), result.stdout
+    follower = load_series(record).robots["follower"]
+    for t, mm in shown:
+        near = np.abs(follower.sim_time_s - t) <= 0.02 + 1e-9
+        assert np.any(np.abs(1000 * follower.position_error_m[near] - mm) <= 0.005), (t, mm)

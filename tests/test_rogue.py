@@ -67,9 +67,15 @@ def _state(robot_id: str, **changes: object) -> bytes:
     return state.model_copy(update=changes).model_dump_json().encode()
 
 
+GARBAGE = [b"", b"\x00\xff\xfe", b"not json", b"[]", b"{}", b'{"seq": "x"}', b"null",
+           b'{"robot_id": "f1", "seq": NaN}', b"9" * 10_000]
+"""Payloads no message type accepts."""
+
+ROUNDS = 20
+
+
 def _hostile_payloads(now_ns: int) -> list[tuple[str, bytes]]:
-    garbage = [b"", b"\x00\xff\xfe", b"not json", b"[]", b"{}", b'{"seq": "x"}', b"null",
-               b'{"robot_id": "f1", "seq": NaN}', b"9" * 10_000]
+    garbage = GARBAGE
     out: list[tuple[str, bytes]] = []
     for rid in ROBOTS:
         for g in garbage:
@@ -114,15 +120,18 @@ def test_a_rogue_client_on_every_key_crashes_nothing_and_the_formation_holds(
     record = tmp_path / "rogue.mcap"
     endpoint = free_endpoint()
     run = start_fleet(scenario, record, endpoint)
-    sent = 0
+    sent = garbage_sent = 0
     try:
         with FleetWatcher(endpoint, "rogue") as watch:
             watch.wait_for(lambda s: s.robot_id == "f2" and s.sim_time_s >= 2.0, 60.0)
             with zenoh.open(client_config(endpoint)) as rogue:
-                for _ in range(20):  # bounded flood
+                for _ in range(ROUNDS):  # bounded flood
                     for key, payload in _hostile_payloads(time.time_ns()):
-                        rogue.put(key, payload)
+                        # Blocking, not dropped when the link is full (put's default), so
+                        # everything sent arrives and the recording's count is exact.
+                        rogue.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
                         sent += 1
+                        garbage_sent += payload in GARBAGE
                 for key in (request_key("rogue"), status_key("rogue"),
                             resume_key("rogue", "f1"), resume_key("rogue", "nobody")):
                     list(rogue.get(key, payload=b"\x00garbage", timeout=2.0))
@@ -157,7 +166,9 @@ def test_a_rogue_client_on_every_key_crashes_nothing_and_the_formation_holds(
     # The recorder kept what did not validate, raw, and counted it.
     reader = LogReader(record)
     raw = [m for m in reader.messages() if not m.schema_name]
-    assert len(raw) > sent // 4
+    assert garbage_sent > sent // 2
+    # All the garbage, and each robot's command with a NaN start, every round: exactly.
+    assert len(raw) == garbage_sent + ROUNDS * len(ROBOTS)
     states = [json.loads(m.data) for m in LogReader(record).messages()
               if m.topic == state_key("rogue", "f1") and m.schema_name]
     assert states[-1]["rejected_messages"] > 0
