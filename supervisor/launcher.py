@@ -106,7 +106,8 @@ def _check_listen(endpoint: str) -> None:
 class _Watch:
     """The launcher's own view of the fleet, from a zenoh client session: who is alive
     (liveliness) and, for the progress line, the supervisor's status, asked for once a
-    line. Subscribing to every state instead cost the launcher more CPU than the recorder."""
+    line. Subscribing to every state instead cost it about 0.05 s of CPU per second with
+    25 robots, taken from the robots on a small machine."""
 
     def __init__(self, session: zenoh.Session, fleet: str, *, progress: bool) -> None:
         self.alive: set[str] = set()
