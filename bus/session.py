@@ -13,7 +13,7 @@ import logging
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
@@ -102,7 +102,9 @@ class ShutdownBeforeOpenError(FormationError, InterruptedError):
     """SIGINT/SIGTERM arrived while the session was still waiting for its router."""
 
 
-def _open_interruptibly(config: zenoh.Config, shutdown: ShutdownFlag) -> zenoh.Session:
+def _open_interruptibly(
+    config: zenoh.Config, shutdown: ShutdownFlag, give_up: Callable[[], str | None] | None
+) -> zenoh.Session:
     # zenoh.open blocks in native code while a client waits for its router, where no
     # Python signal handler can run; open in a helper thread and keep watching the flag.
     result: dict[str, Any] = {}
@@ -121,6 +123,8 @@ def _open_interruptibly(config: zenoh.Config, shutdown: ShutdownFlag) -> zenoh.S
             raise ShutdownBeforeOpenError(
                 f"{shutdown.signal_name} while waiting for the router; nothing was started"
             )
+        if give_up is not None and (reason := give_up()) is not None:
+            raise SessionError(f"cannot open zenoh session: {reason}")
         if notice_at and time.monotonic() >= notice_at:
             notice_at = 0.0
             log.warning("waiting for the router at %s (is `formation router` running?)",
@@ -151,18 +155,21 @@ def settle(session: zenoh.Session, key: str, timeout_s: float = 1.0) -> bool:
 
 @contextmanager
 def open_session(
-    config: zenoh.Config, shutdown: ShutdownFlag | None = None, *, settle_on: str | None = None
+    config: zenoh.Config, shutdown: ShutdownFlag | None = None, *, settle_on: str | None = None,
+    give_up: Callable[[], str | None] | None = None,
 ) -> Iterator[zenoh.Session]:
     """Open a session and always close it, so no callback thread outlives the process.
 
     With ``shutdown``, a SIGINT/SIGTERM while waiting for the router raises
-    ``ShutdownBeforeOpenError`` instead of waiting on. With ``settle_on`` (a key), the
-    session settles (``settle``) before it closes, so nothing it published is lost.
+    ``ShutdownBeforeOpenError`` instead of waiting on, and ``give_up``, asked every 50 ms
+    of the wait, may end it with a ``SessionError`` by returning why (the launcher's
+    router died, say). With ``settle_on`` (a key), the session settles (``settle``)
+    before it closes, so nothing it published is lost.
     """
     try:
         session = zenoh.open(config) if shutdown is None else _open_interruptibly(
-            config, shutdown)
-    except ShutdownBeforeOpenError:
+            config, shutdown, give_up)
+    except (ShutdownBeforeOpenError, SessionError):
         raise
     except Exception as exc:
         raise SessionError(f"cannot open zenoh session: {exc}") from None

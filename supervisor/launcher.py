@@ -26,7 +26,13 @@ import zenoh
 from bus.access import FleetIdentities, write_secure_configs
 from bus.keys import alive_pattern, status_key
 from bus.messages import FleetStatus, MessageError, decode
-from bus.session import ShutdownFlag, client_config, open_session
+from bus.session import (
+    SessionError,
+    ShutdownBeforeOpenError,
+    ShutdownFlag,
+    client_config,
+    open_session,
+)
 from robots.errors import FormationError
 from robots.scenario import Scenario, load_scenario
 
@@ -34,6 +40,9 @@ __all__ = ["LaunchError", "LaunchOptions", "run_fleet"]
 
 STOP_GRACE_S = 3.0
 """How long a child may take to exit after SIGTERM/SIGINT before it is killed."""
+
+ROUTER_TIMEOUT_S = 60.0
+"""How long the launcher waits to reach its router before it gives up on the run."""
 
 STATUS_TIMEOUT_S = 0.25
 """How long a progress line waits for the supervisor's status (it answers in milliseconds)."""
@@ -292,8 +301,29 @@ def run_fleet(opts: LaunchOptions) -> int:
     tty = out.isatty() and not opts.quiet
     try:
         watch_config = configs.get("launcher", opts.zenoh_config)
-        with open_session(client_config(opts.listen, extra_config=watch_config),
-                          shutdown) as session:
+        router = fleet.by_role("router")[0]
+
+        def router_gone() -> str | None:
+            if router.process.poll() is not None:
+                return "the router exited"
+            if time.monotonic() - t0 > ROUTER_TIMEOUT_S:
+                return f"no answer from the router at {opts.listen} after {ROUTER_TIMEOUT_S:g} s"
+            return None
+
+        with contextlib.ExitStack() as stack:
+            try:
+                session = stack.enter_context(open_session(
+                    client_config(opts.listen, extra_config=watch_config), shutdown,
+                    give_up=router_gone))
+            except ShutdownBeforeOpenError:
+                print(f"\n{shutdown.signal_name}: stopping the fleet", file=out)
+                return 130
+            except SessionError as exc:
+                if router.process.poll() is not None:
+                    _report_death(router, out)
+                else:
+                    print(f"formation run: {exc}; the router's log: {router.log_path}", file=out)
+                return 1
             watch = _Watch(session, scenario.name, progress=not opts.quiet)
             expected = len(scenario.robots) + 2  # robots, recorder, supervisor
             all_alive_at: float | None = None

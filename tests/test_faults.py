@@ -200,6 +200,25 @@ def test_a_killed_router_stops_the_run_and_the_recorder_still_finishes_its_file(
     assert load_series(f.record).robots["leader"].seq.max() >= last.seq
 
 
+def test_a_router_that_cannot_start_ends_the_run_at_once_with_its_own_error(
+    tmp_path: Path,
+) -> None:
+    """A TLS listener whose key file is missing: the router exits; the launcher, still
+    waiting to reach it, says so with the router's log instead of waiting for ever."""
+    config = tmp_path / "tls.json5"
+    config.write_text(json.dumps({"transport": {"link": {"tls": {
+        "listen_certificate": str(tmp_path / "missing.pem"),
+        "listen_private_key": str(tmp_path / "missing.key")}}}}), encoding="utf-8")
+    endpoint = "tls/" + free_endpoint().removeprefix("tcp/")
+    result = formation("run", "--duration-s", "2", "--listen", endpoint, "--zenoh-config",
+                       str(config), "--record", str(tmp_path / "never.mcap"), "--quiet",
+                       timeout_s=60)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert "router 'router' exited with status 2" in result.stdout
+    assert "Invalid TLS private key file" in result.stdout  # the router's own words
+    assert not processes_mentioning(endpoint)
+
+
 def test_a_hung_follower_is_declared_gone_within_the_lease_and_comes_back_on_sigcont(
     fleet: Callable[..., Fleet],
 ) -> None:
