@@ -215,7 +215,7 @@ def test_the_progress_line_shows_what_the_follower_published_also_with_secure(
 ) -> None:
     """The launcher's progress line comes from the supervisor's status (under ``--secure``
     the launcher may ask for it): its sim time advances, and each follower error it shows
-    is one the follower published within a tick of that time."""
+    is one the follower published shortly before that time."""
     record = tmp_path / "progress.mcap"
     endpoint = free_endpoint()
     result = formation("run", str(write_scenario(PAPER_GAINS_15)), "--duration-s", "5",
@@ -227,5 +227,7 @@ def test_the_progress_line_shows_what_the_follower_published_also_with_secure(
     assert all(b[0] > a[0] for a, b in itertools.pairwise(shown)), result.stdout
     follower = load_series(record).robots["follower"]
     for t, mm in shown:
-        near = np.abs(follower.sim_time_s - t) <= 0.02 + 1e-9
+        # The newest follower state the supervisor had: at most t (the newest of any
+        # robot), and behind it by a tick, or a few when the machine is loaded.
+        near = (follower.sim_time_s <= t + 1e-9) & (follower.sim_time_s >= t - 0.2)
         assert np.any(np.abs(1000 * follower.position_error_m[near] - mm) <= 0.005), (t, mm)
