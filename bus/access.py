@@ -3,9 +3,10 @@
 The router enforces it with zenoh's access control, matching each connected process by
 its zenoh id: only the supervisor may publish formation commands, the clock and the
 scenario, and answer queries; a robot may publish only its own state (and ask for the
-start and its own resume information); the recorder and the launcher may only
-subscribe; an operator may only ask the supervisor. Everything else is denied, so a
-stranger on the network can neither command the fleet nor spoof a robot.
+start and its own resume information); the recorder may only subscribe, the launcher
+too, besides asking for the fleet's status; an operator may only ask the supervisor.
+Everything else is denied, so a stranger on the network can neither command the fleet
+nor spoof a robot.
 """
 
 from __future__ import annotations

@@ -104,7 +104,10 @@ class Recorder:
         handing it (a replay's or a fleet's last messages) time to come in. Zenoh orders
         the answer after none of it, so this narrows the window without closing it:
         whoever must have every message waits for it before stopping the recorder."""
-        settle(self._session, settle_key(self.fleet))
+        try:
+            settle(self._session, settle_key(self.fleet))
+        except Exception as exc:  # zenoh's own error type; the file must be finished anyway
+            log.warning("could not settle before stopping: %s", exc)
         self._token.undeclare()
         self._subscriber.undeclare()
         self._queue.put(None)

@@ -108,26 +108,41 @@ def _open_interruptibly(
     # zenoh.open blocks in native code while a client waits for its router, where no
     # Python signal handler can run; open in a helper thread and keep watching the flag.
     result: dict[str, Any] = {}
+    lock = threading.Lock()
 
     def opener() -> None:
         try:
-            result["session"] = zenoh.open(config)
+            session = zenoh.open(config)
         except Exception as exc:  # handed to the caller below
             result["error"] = exc
+            return
+        with lock:
+            if result.get("abandoned"):
+                session.close()  # the caller gave up waiting: no session outlives that
+            else:
+                result["session"] = session
+
+    def abandon() -> None:
+        with lock:
+            result["abandoned"] = True
+            if "session" in result:
+                result.pop("session").close()
 
     thread = threading.Thread(target=opener, name="zenoh-open", daemon=True)
     thread.start()
     notice_at = time.monotonic() + WAITING_NOTICE_S
     while thread.is_alive():
         if shutdown.wait(0.05):
+            abandon()
             raise ShutdownBeforeOpenError(
                 f"{shutdown.signal_name} while waiting for the router; nothing was started"
             )
         if give_up is not None and (reason := give_up()) is not None:
+            abandon()
             raise SessionError(f"cannot open zenoh session: {reason}")
         if notice_at and time.monotonic() >= notice_at:
             notice_at = 0.0
-            log.warning("waiting for the router at %s (is `formation router` running?)",
+            log.warning("waiting for the router at %s",
                         ", ".join(json.loads(config.get_json("connect/endpoints"))) or "?")
     if "error" in result:
         raise result["error"]
@@ -138,15 +153,18 @@ def _open_interruptibly(
 def settle(session: zenoh.Session, key: str, timeout_s: float = 1.0) -> bool:
     """Make a round trip through the router, as a liveliness query on ``key`` (a fleet's
     ``bus.keys.settle_key``, which its members may ask about under access control); True
-    if it came back within ``timeout_s``.
+    if it came back within ``timeout_s``, False when there is no router to ask (gone:
+    then there is nothing to wait for) or it did not answer in time.
 
     A process that closes its session right after publishing can lose its last
     messages: ``formation replay --rate 0`` of a 404-message run, recorded again, lost
     its last 202 in about half the tries, and none in 24 tries with this round trip
-    before the close. The recorder also settles before it stops receiving
-    (``bus.recorder.Recorder.stop``). About a millisecond; immediate when the router is
-    gone.
+    before the close. That is a measurement, not a guarantee zenoh gives: the answer
+    need not travel behind the data. The recorder also settles before it stops
+    receiving (``bus.recorder.Recorder.stop``). About a millisecond.
     """
+    if not session.info.routers_zid():
+        return False
     started = time.monotonic()
     for _ in session.liveliness().get(key, timeout=timeout_s):
         pass  # no token has this key; the iteration ends at the router's final answer
@@ -164,7 +182,7 @@ def open_session(
     ``ShutdownBeforeOpenError`` instead of waiting on, and ``give_up``, asked every 50 ms
     of the wait, may end it with a ``SessionError`` by returning why (the launcher's
     router died, say). With ``settle_on`` (a key), the session settles (``settle``)
-    before it closes, so nothing it published is lost.
+    before it closes, so the close does not drop the last of what it published.
     """
     try:
         session = zenoh.open(config) if shutdown is None else _open_interruptibly(
@@ -176,9 +194,11 @@ def open_session(
     try:
         yield session
     finally:
-        if settle_on is not None:
-            settle(session, settle_on)
-        session.close()
+        try:
+            if settle_on is not None:
+                settle(session, settle_on)
+        finally:
+            session.close()
 
 
 class ShutdownFlag:

@@ -45,7 +45,8 @@ ROUTER_TIMEOUT_S = 60.0
 """How long the launcher waits to reach its router before it gives up on the run."""
 
 STATUS_TIMEOUT_S = 0.25
-"""How long a progress line waits for the supervisor's status (it answers in milliseconds)."""
+"""How long a question for the progress line stays open (the supervisor answers in
+milliseconds); the launcher never waits for the answer."""
 
 
 class LaunchError(FormationError, RuntimeError):
@@ -125,6 +126,7 @@ class _Watch:
         self.lock = threading.Lock()
         self._session = session
         self._status_key = status_key(fleet) if progress else None
+        self._fresh = False
         self._handles = [
             session.liveliness().declare_subscriber(alive_pattern(fleet), self._on_alive,
                                                     history=True),
@@ -138,32 +140,33 @@ class _Watch:
             else:
                 self.alive.discard(key)
 
-    def ask_status(self, timeout_s: float = STATUS_TIMEOUT_S) -> bool:
-        """Take in the supervisor's status; False, keeping the last one, when it does not
-        answer (not up yet, busy, or done) within ``timeout_s``."""
-        if self._status_key is None:
-            return False
-        fresh = False
-        for reply in self._session.get(self._status_key, timeout=timeout_s):
-            if reply.ok is None:
-                continue
-            try:
-                status = decode(FleetStatus, reply.ok.payload.to_bytes())
-            except MessageError:
-                continue
-            times = [r.sim_time_s for r in status.robots if r.sim_time_s is not None]
-            with self.lock:
-                self.sim_time_s = max([self.sim_time_s, *times])
-                self.errors_m.update({r.robot_id: r.position_error_m for r in status.robots
-                                      if r.position_error_m is not None})
-            fresh = True
-        return fresh
+    def ask_status(self) -> None:
+        """Ask the supervisor for its status without waiting: the answer comes in on a
+        zenoh thread (``_on_status``) and makes the next ``line``."""
+        if self._status_key is not None:
+            self._session.get(self._status_key, self._on_status, timeout=STATUS_TIMEOUT_S)
+
+    def _on_status(self, reply: zenoh.Reply) -> None:
+        if reply.ok is None:
+            return
+        try:
+            status = decode(FleetStatus, reply.ok.payload.to_bytes())
+        except MessageError:
+            return
+        times = [r.sim_time_s for r in status.robots if r.sim_time_s is not None]
+        with self.lock:
+            self.sim_time_s = max([self.sim_time_s, *times])
+            self.errors_m.update({r.robot_id: r.position_error_m for r in status.robots
+                                  if r.position_error_m is not None})
+            self._fresh = True
 
     def line(self, duration_s: float) -> str | None:
-        """The progress line, or None when the supervisor gave no fresh status."""
-        if not self.ask_status():
-            return None
+        """The progress line from a status that came in since the last one, else None
+        (the supervisor not up yet, busy, or done: no stale line is repeated)."""
         with self.lock:
+            if not self._fresh:
+                return None
+            self._fresh = False
             errors = sorted(self.errors_m.items(), key=lambda kv: -kv[1])
             t = self.sim_time_s
         shown = "  ".join(f"{rid} {1000 * e:.2f} mm" for rid, e in errors[:4])
@@ -368,10 +371,10 @@ def run_fleet(opts: LaunchOptions) -> int:
                     now = time.monotonic()
                     if not opts.quiet and now - last_line >= (0.2 if tty else 2.0):
                         last_line = now
-                        text = watch.line(duration_s)
-                        if text is not None:
-                            print(("\r\x1b[2K" + text) if tty else text,
-                                  end="" if tty else "\n", file=out, flush=True)
+                        watch.ask_status()
+                    if (text := watch.line(duration_s)) is not None:
+                        print(("\r\x1b[2K" + text) if tty else text,
+                              end="" if tty else "\n", file=out, flush=True)
             finally:
                 watch.close()
     finally:

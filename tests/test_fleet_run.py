@@ -218,11 +218,11 @@ def test_the_progress_line_shows_what_the_follower_published_also_with_secure(
     is one the follower published shortly before that time."""
     record = tmp_path / "progress.mcap"
     endpoint = free_endpoint()
-    result = formation("run", str(write_scenario(PAPER_GAINS_15)), "--duration-s", "5",
+    result = formation("run", str(write_scenario(PAPER_GAINS_15)), "--duration-s", "8",
                        "--record", str(record), "--listen", endpoint, "--secure")
     assert result.returncode == 0, result.stdout + result.stderr
     shown = [(float(m[1]), float(m[2])) for m in re.finditer(
-        r"^t = +([0-9.]+)/5\.00 s  follower ([0-9.]+) mm$", result.stdout, re.MULTILINE)]
+        r"^t = +([0-9.]+)/8\.00 s  follower ([0-9.]+) mm$", result.stdout, re.MULTILINE)]
     assert len(shown) >= 2, result.stdout  # a line every 2 s when not on a terminal
     assert all(b[0] > a[0] for a, b in itertools.pairwise(shown)), result.stdout
     follower = load_series(record).robots["follower"]

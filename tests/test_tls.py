@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
 import subprocess
 import sys
 from collections import Counter
@@ -19,7 +20,7 @@ import zenoh
 from bus.keys import state_key
 from bus.recording import LogReader
 from bus.session import client_config
-from fleet_helpers import formation, free_endpoint
+from fleet_helpers import formation, free_endpoint, processes_mentioning
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 
@@ -74,6 +75,8 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
     _config(d, "stranger", root_ca_certificate="ca.pem", enable_mtls=True,
             connect_certificate="stranger.pem", connect_private_key="stranger.key")
     _config(d, "distrusting", root_ca_certificate="stranger-ca.pem", enable_mtls=True, **client)
+    # A router's lines but no CA: its clients cannot check the router, so none connects.
+    _config(d, "untrusted-fleet", **router)
     return d
 
 
@@ -125,3 +128,28 @@ def test_clients_the_fleet_did_not_certify_or_that_distrust_the_router_are_refus
     finally:
         router.terminate()
         router.wait(timeout=10)
+
+
+def test_sigint_while_the_launcher_cannot_reach_its_router_stops_every_process(
+    pki: Path, tmp_path: Path,
+) -> None:
+    endpoint = _tls_endpoint()
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "supervisor.cli", "run", "--duration-s", "2", "--listen",
+         endpoint, "--zenoh-config", str(pki / "untrusted-fleet.json5"), "--record",
+         str(tmp_path / "never.mcap"), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert launcher.stdout is not None
+        for line in launcher.stdout:  # bounded: the launcher gives up by itself after 60 s
+            if "waiting for the router at" in line:
+                break
+        launcher.send_signal(signal.SIGINT)
+        out, _ = launcher.communicate(timeout=30)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 130, out
+    assert "SIGINT: stopping the fleet" in out
+    assert not processes_mentioning(endpoint)
