@@ -21,12 +21,12 @@ __all__ = [
 ]
 
 
-def free_endpoint() -> str:
-    """A loopback TCP endpoint on a port that was free a moment ago."""
+def free_endpoint(protocol: str = "tcp") -> str:
+    """A loopback endpoint (``tcp/`` or ``tls/``) on a TCP port that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    return f"tcp/127.0.0.1:{port}"
+    return f"{protocol}/127.0.0.1:{port}"
 
 
 def formation(*args: str, timeout_s: float = 120.0, cwd: Path | None = None

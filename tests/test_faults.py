@@ -209,7 +209,7 @@ def test_a_router_that_cannot_start_ends_the_run_at_once_with_its_own_error(
     config.write_text(json.dumps({"transport": {"link": {"tls": {
         "listen_certificate": str(tmp_path / "missing.pem"),
         "listen_private_key": str(tmp_path / "missing.key")}}}}), encoding="utf-8")
-    endpoint = "tls/" + free_endpoint().removeprefix("tcp/")
+    endpoint = free_endpoint("tls")
     result = formation("run", "--duration-s", "2", "--listen", endpoint, "--zenoh-config",
                        str(config), "--record", str(tmp_path / "never.mcap"), "--quiet",
                        timeout_s=60)

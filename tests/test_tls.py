@@ -80,13 +80,9 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return d
 
 
-def _tls_endpoint() -> str:
-    return "tls/" + free_endpoint().removeprefix("tcp/")
-
-
 def test_a_fleet_runs_over_mutual_tls_and_records_every_state(pki: Path, tmp_path: Path) -> None:
     record = tmp_path / "tls.mcap"
-    endpoint = _tls_endpoint()
+    endpoint = free_endpoint("tls")
     result = formation("run", "--duration-s", "2", "--listen", endpoint, "--zenoh-config",
                        str(pki / "fleet.json5"), "--record", str(record), "--quiet")
     assert result.returncode == 0, result.stdout + result.stderr
@@ -101,7 +97,7 @@ def test_a_fleet_runs_over_mutual_tls_and_records_every_state(pki: Path, tmp_pat
 def test_clients_the_fleet_did_not_certify_or_that_distrust_the_router_are_refused(
     pki: Path,
 ) -> None:
-    endpoint = _tls_endpoint()
+    endpoint = free_endpoint("tls")
     router = subprocess.Popen(
         [sys.executable, "-m", "supervisor.cli", "router", "--listen", endpoint,
          "--zenoh-config", str(pki / "router.json5")],
@@ -133,7 +129,7 @@ def test_clients_the_fleet_did_not_certify_or_that_distrust_the_router_are_refus
 def test_sigint_while_the_launcher_cannot_reach_its_router_stops_every_process(
     pki: Path, tmp_path: Path,
 ) -> None:
-    endpoint = _tls_endpoint()
+    endpoint = free_endpoint("tls")
     launcher = subprocess.Popen(
         [sys.executable, "-m", "supervisor.cli", "run", "--duration-s", "2", "--listen",
          endpoint, "--zenoh-config", str(pki / "untrusted-fleet.json5"), "--record",
