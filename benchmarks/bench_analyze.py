@@ -19,8 +19,8 @@ Then, on that file:
   rest scaled linearly).
 * In this process, the steps of it: ``LogReader.messages()`` alone (read), the same plus
   ``pydantic_core.from_json`` of every state (parse, as load_series does),
-  ``supervisor.log_series.load_series`` (read, parse and columns) and
-  ``supervisor.analysis.analyze_series`` (reduce).
+  ``supervisor.offline.log_series.load_series`` (read, parse and columns) and
+  ``supervisor.offline.analysis.analyze_series`` (reduce).
 * Baseline: ``mcap.reader.make_reader(f).iter_messages()`` over every message without
   decoding, then the same plus ``json.loads`` of each payload. Ratios are over the
   latter.
@@ -63,8 +63,8 @@ from bus.keys import scenario_key, start_key, state_key
 from bus.messages import RobotState, ScenarioMessage, StartMessage, decode
 from bus.recording import LogReader, LogWriter
 from robots.scenario import Scenario
-from supervisor.analysis import analyze_series
-from supervisor.log_series import load_series
+from supervisor.offline.analysis import analyze_series
+from supervisor.offline.log_series import load_series
 
 __all__ = ["main"]
 

@@ -15,7 +15,7 @@ peak, to show where the memory is.
 Baseline, measured in the same run through a router of ours: processes that only wait
 on stdin after (a) nothing (the bare interpreter), (b) ``import zenoh`` and opening a
 client session (PLATFORM-NOTES: about 24 MB idle), (c) importing what a robot process
-imports (``supervisor.cli``, ``robots.node``) and (d) both. Ratios are robot over (b).
+imports (``supervisor.cli``, ``robots.node.process``) and (d) both. Ratios are robot over (b).
 Target (issue 7): under 60 MB resident per robot process.
 """
 
@@ -66,12 +66,12 @@ with zenoh.open(config) as session:
     sys.stdin.readline()
 """
 _IMPORTS = """import sys
-import supervisor.cli, robots.node, robots.scenario
+import supervisor.cli, robots.node.process, robots.scenario
 print("ready", flush=True)
 sys.stdin.readline()
 """
 _IMPORTS_SESSION = """import sys
-import supervisor.cli, robots.node, robots.scenario
+import supervisor.cli, robots.node.process, robots.scenario
 from bus.session import client_config, open_session
 with open_session(client_config(sys.argv[1])) as session:
     print("ready", flush=True)

@@ -15,7 +15,7 @@ temporary file and runs the real launcher on a free loopback port.
   * period``, its phase from ``robots.fleet.tick_phases``; a state is late when its
   ``stamp_ns`` is more than a quarter period after its deadline.
 * Start-up: what the launcher prints as ``all N robots alive after X s``.
-* Converged: every follower's final position error (``supervisor.analysis``) < 5 mm;
+* Converged: every follower's final position error (``supervisor.offline.analysis``) < 5 mm;
   beside it the same count for the ideal run, ``simulate(scenario, sampled=True)`` in this
   process, since a deep wedge can fail to converge by itself.
 * Own CPU: what this script's /proc sampling cost, so it can be told apart.
@@ -54,12 +54,12 @@ from benchmarks.common import paced_ticks, script_main
 from benchmarks.fleets import wedge_fleet, wedge_fleet_toml
 from benchmarks.raw_fleet import RawFleet, run_raw_fleet
 from bus.keys import parse_key
-from bus.messages import StartMessage, decode
+from bus.messages import StartMessage, decode, make_state
 from bus.recording import LogReader
-from robots.agent import decide, make_state
+from robots.decision import decide
 from robots.fleet import build_fleet, tick_phases
 from robots.simulation import simulate
-from supervisor.analysis import analyze_series, load_series
+from supervisor.offline.analysis import analyze_series, load_series
 
 __all__ = ["main"]
 
@@ -181,7 +181,8 @@ def _state_bytes() -> int:
                             decide(leader, (0.0, 0.0, 0.0), 0.0, reference=None, leader=None,
                                    predict=True))
     decision = decide(follower, tuple(follower.initial_pose.tolist()), 0.0,
-                      reference=follower.reference, leader=lead_state, predict=True)
+                      reference=follower.reference, leader=lead_state.leader_sample(),
+                      predict=True)
     state = make_state("r1", 123456, time.time_ns(), 12.34, follower.initial_pose.tolist(),
                        decision)
     return len(state.model_dump_json().encode())

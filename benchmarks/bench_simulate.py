@@ -16,7 +16,7 @@ from pathlib import Path
 from benchmarks.fleets import wedge_fleet
 from robots.scenario import Scenario
 from robots.simulation import simulate
-from supervisor.simulation_log import write_trace
+from supervisor.offline.simulation_log import write_trace
 
 
 def _time_case(scenario: Scenario, sampled: bool, out: Path) -> tuple[float, float, int]:

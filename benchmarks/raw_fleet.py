@@ -29,6 +29,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -185,10 +186,11 @@ def run_raw_fleet(robots: int, duration_s: float, *, rate_hz: float, size: int,
         for proc in children:
             proc.wait(timeout=30)
     finally:
-        for proc in [*children, router]:
-            if proc.poll() is None:
-                kill_group(proc.pid, signal.SIGKILL)
-                proc.wait()
+        everyone: list[subprocess.Popen[Any]] = [*children, router]
+        for child in everyone:
+            if child.poll() is None:
+                kill_group(child.pid, signal.SIGKILL)
+                child.wait()
     return RawFleet(
         robots=robots,
         robot_cpu_s_per_s=sum(r["cpu_s_per_s"] for r in bots),

@@ -7,10 +7,13 @@ fields, wrong types and non-finite numbers are rejected.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, TypeVar
+import math
+from collections.abc import Sequence
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from robots.decision import Decision, LeaderRef, LeaderSample, RobotMode
 from robots.errors import FormationError
 from robots.scenario import Scenario
 
@@ -40,8 +43,10 @@ __all__ = [
     "Twist2D",
     "WheelSpeeds",
     "decode",
+    "make_state",
     "schema_name",
     "stamp_encoded_state",
+    "state_fields",
 ]
 
 SCHEMA_PREFIX = "formation."
@@ -50,7 +55,6 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 Seq = Annotated[int, Field(ge=0, lt=2**63)]
 StampNs = Annotated[int, Field(ge=0, lt=2**63)]
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")]
-RobotMode = Literal["waiting", "leading", "tracking", "holding", "stopped"]
 
 
 class MessageError(FormationError, ValueError):
@@ -122,6 +126,12 @@ class RobotState(_Wire):
     reference: ReferenceState | None = None
     error: ErrorState | None = None
     rejected_messages: Annotated[int, Field(ge=0)] = 0
+
+    def leader_sample(self) -> LeaderSample:
+        """This state as a follower's decision takes it (``robots.decision``)."""
+        p, tw = self.pose, self.twist
+        return LeaderSample(LeaderRef(self.robot_id, self.seq, self.stamp_ns), self.sim_time_s,
+                            (p.x_m, p.y_m, p.theta_rad), tw.v_mps, tw.omega_rad_s)
 
 
 class FormationCommand(_Wire):
@@ -291,3 +301,54 @@ def stamp_encoded_state(data: bytes, stamp_ns: int) -> bytes:
     if _UNSTAMPED not in data:
         raise ValueError("not the JSON of an unstamped RobotState")
     return data.replace(_UNSTAMPED, b'"stamp_ns":%d,' % stamp_ns, 1)
+
+
+def state_fields(
+    robot_id: str,
+    seq: int,
+    stamp_ns: int,
+    t_s: float,
+    pose: Sequence[float],
+    decision: Decision,
+    rejected_messages: int = 0,
+) -> dict[str, Any]:
+    """The fields of the RobotState for ``pose`` (x, y, theta) at ``t_s`` and the decision
+    taken, as plain Python values in the message's layout (not yet validated)."""
+    ref = decision.reference
+    err = decision.error
+    lead = decision.leader
+    return {
+        "robot_id": robot_id,
+        "seq": seq,
+        "stamp_ns": stamp_ns,
+        "sim_time_s": t_s,
+        "mode": decision.mode,
+        "pose": {"x_m": float(pose[0]), "y_m": float(pose[1]), "theta_rad": float(pose[2])},
+        "twist": {"v_mps": decision.v_mps, "omega_rad_s": decision.omega_rad_s},
+        "wheels": {"left_rad_s": decision.left_rad_s, "right_rad_s": decision.right_rad_s},
+        "saturated": decision.saturated,
+        "leader": None if lead is None else {"id": lead.id, "seq": lead.seq,
+                                             "stamp_ns": lead.stamp_ns},
+        "reference": None if ref is None else {
+            "l_m": float(ref.l_m), "phi_rad": math.remainder(float(ref.phi_rad), math.tau),
+            "dl_mps": float(ref.dl_mps), "dphi_rad_s": float(ref.dphi_rad_s)},
+        "error": None if err is None else {"ex_m": err[0], "ey_m": err[1],
+                                           "etheta_rad": err[2]},
+        "rejected_messages": rejected_messages,
+    }
+
+
+def make_state(
+    robot_id: str,
+    seq: int,
+    stamp_ns: int,
+    t_s: float,
+    pose: Sequence[float],
+    decision: Decision,
+    rejected_messages: int = 0,
+) -> RobotState:
+    """The RobotState message for ``pose`` (x, y, theta) at ``t_s`` and the decision taken."""
+    # One validation of the whole nested message: pydantic-core does it in a single pass,
+    # about twice as fast as building each nested model.
+    return RobotState.model_validate(
+        state_fields(robot_id, seq, stamp_ns, t_s, pose, decision, rejected_messages))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
 from typing import IO
@@ -26,10 +27,17 @@ from bus.messages import MESSAGE_TYPES, Message, decode, schema_name
 from robots.errors import LogError
 from robots.scenario import Scenario
 
-__all__ = ["LogReader", "LogWriter", "LoggedMessage", "message_type_for_topic"]
+__all__ = [
+    "LogReader", "LogWriter", "LoggedMessage", "default_log_path", "message_type_for_topic"]
 
 PROFILE = "formation"
 SCENARIO_METADATA = "formation.scenario"
+
+
+def default_log_path(fleet: str, kind: str = "") -> Path:
+    """``logs/<fleet>[-kind]-<UTC timestamp>.mcap`` under the current directory."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path("logs") / f"{fleet}{'-' + kind if kind else ''}-{stamp}.mcap"
 
 
 def message_type_for_topic(topic: str) -> type[Message] | None:

@@ -12,7 +12,6 @@ import logging
 import os
 import sys
 from collections.abc import Sequence
-from datetime import UTC, datetime
 from pathlib import Path
 
 from bus.session import DEFAULT_ENDPOINT, ShutdownBeforeOpenError
@@ -25,33 +24,27 @@ EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 
 
-def default_log_path(fleet: str, kind: str = "") -> Path:
-    """``logs/<fleet>[-kind]-<UTC timestamp>.mcap`` under the current directory."""
-    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    return Path("logs") / f"{fleet}{'-' + kind if kind else ''}-{stamp}.mcap"
-
-
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from supervisor.simulate_cmd import run_simulate
+    from supervisor.offline.simulate_cmd import run_simulate
 
     return run_simulate(args.scenario, args.out, sampled=args.sampled, duration_s=args.duration_s)
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from supervisor.analyze_cmd import run_analyze
+    from supervisor.offline.analyze_cmd import run_analyze
 
     return run_analyze(args.log, json_out=args.json, plots_dir=args.plots,
                        against_ideal=args.against_ideal)
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from supervisor.export_cmd import run_export
+    from supervisor.offline.export_cmd import run_export
 
     return run_export(args.log, args.foxglove)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from supervisor.replay_cmd import run_replay
+    from supervisor.offline.replay_cmd import run_replay
 
     return run_replay(args.log, rate=args.rate, loop=args.loop, topics=args.topics or [],
                       start_offset_s=args.start_offset_s, fleet=args.fleet,
@@ -59,13 +52,13 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from supervisor.info_cmd import run_info
+    from supervisor.offline.info_cmd import run_info
 
     return run_info(args.log, as_json=args.json, full_scan=args.scan)
 
 
 def _cmd_repair(args: argparse.Namespace) -> int:
-    from supervisor.repair_cmd import run_repair
+    from supervisor.offline.repair_cmd import run_repair
 
     return run_repair(args.log, args.out)
 
@@ -82,7 +75,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _cmd_robot(args: argparse.Namespace) -> int:
-    from robots.node import run_robot
+    from robots.node.process import run_robot
     from robots.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -94,7 +87,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
 
 def _cmd_supervisor(args: argparse.Namespace) -> int:
     from robots.scenario import load_scenario
-    from supervisor.coordinator import run_supervisor
+    from supervisor.live.coordinator import run_supervisor
 
     scenario = load_scenario(args.scenario)
     return run_supervisor(
@@ -112,7 +105,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from supervisor.launcher import LaunchOptions, run_fleet
+    from supervisor.live.launcher import LaunchOptions, run_fleet
 
     return run_fleet(LaunchOptions(
         scenario_path=args.scenario, duration_s=args.duration_s, record=args.record,
@@ -122,7 +115,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_command(args: argparse.Namespace) -> int:
-    from supervisor.command_cmd import run_command
+    from supervisor.live.command_cmd import run_command
 
     return run_command(args)
 

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zenoh
 
 from bus.keys import replies_key, request_key
@@ -21,8 +22,10 @@ from bus.session import client_config
 from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
 from robots.controller import relative_position
 from robots.reference import Blend
-from supervisor.analysis import load_series
-from supervisor.shapes import shape_slots
+from supervisor.live.shapes import shape_slots
+from supervisor.offline.analysis import load_series
+
+pytestmark = pytest.mark.fleet
 
 CHAIN = """
 name = "{name}"
@@ -195,8 +198,8 @@ def test_every_invalid_request_is_rejected_with_its_reason_and_the_fleet_keeps_f
         # requests, all sent after 1 s, never disturbed it.
         assert err[t >= 1.0].max() < 1e-3, rid
         assert np.ptp(ref[t >= 0.1, 0]) == 0.0  # no reference ever changed
-    replies = [m for m in LogReader(record).messages() if m.topic == replies_key("invalid")]
-    assert len(replies) == len(BAD_REQUESTS) + 4
+    logged = [m for m in LogReader(record).messages() if m.topic == replies_key("invalid")]
+    assert len(logged) == len(BAD_REQUESTS) + 4
 
 
 def _pid_of(fragment: str, endpoint: str) -> int:

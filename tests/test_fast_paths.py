@@ -49,7 +49,8 @@ def test_the_factored_law_on_floats_equals_the_law_on_arrays(x: list[float]) -> 
     t = law_terms(follower, leader, ref, (1.3, 0.7), 0.04)
     fv, fw = twist_from_terms(float(t.a1), float(t.b1), float(t.a2), float(t.b2),
                               float(t.cos_e), float(t.sin_e), 0.04, x[10], x[11])
-    np.testing.assert_allclose([fv, fw], [float(v), float(w)], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.array([fv, fw]), np.array([float(v), float(w)]),
+                               rtol=1e-12, atol=1e-12)
 
 
 @given(st.floats(-1e4, 1e4) | st.sampled_from([math.pi, -math.pi, 3 * math.pi, -math.tau,

@@ -11,7 +11,7 @@ import json
 import os
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -19,7 +19,9 @@ from mcap.reader import make_reader
 
 from bus.recording import LogReader
 from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
-from supervisor.analysis import load_series
+from supervisor.offline.analysis import load_series
+
+pytestmark = pytest.mark.fleet
 
 FLEET = """
 name = "{name}"
@@ -91,15 +93,15 @@ def _complete(record: Path) -> None:
 
 @pytest.fixture
 def fleet(tmp_path: Path, write_scenario: Callable[[str, str], Path]
-          ) -> Callable[..., Fleet]:
+          ) -> Iterator[Callable[..., Fleet]]:
     made: list[Fleet] = []
 
-    def make(name: str, **extra: str) -> Fleet:
-        f = Fleet(tmp_path, write_scenario, name, **extra)
+    def make(name: str, duration: float = 30.0, **extra: str) -> Fleet:
+        f = Fleet(tmp_path, write_scenario, name, duration, **extra)
         made.append(f)
         return f
 
-    yield make  # type: ignore[misc]
+    yield make
     for f in made:  # a failed test still stops its fleet
         if f.run.poll() is None:
             f.run.kill()

@@ -19,7 +19,9 @@ from fleet_helpers import formation, free_endpoint, processes_mentioning
 from robots.fleet import build_fleet, tick_phases
 from robots.scenario import load_scenario
 from robots.simulation import simulate
-from supervisor.analysis import load_series
+from supervisor.offline.analysis import load_series
+
+pytestmark = pytest.mark.fleet
 
 PAPER_GAINS_15 = """
 name = "paper"
@@ -206,7 +208,9 @@ def test_two_fleets_on_different_ports_do_not_hear_each_other(
         assert proc.returncode == 0, out
     for name, path in paths.items():
         with path.open("rb") as f:
-            topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+            summary = make_reader(f).get_summary()
+            assert summary is not None
+            topics = {c.topic for c in summary.channels.values()}
         assert topics and all(t.startswith(f"formation/{name}/") for t in topics), topics
 
 

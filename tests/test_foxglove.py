@@ -36,8 +36,8 @@ from bus.recording import LogReader, LogWriter
 from robots.errors import LogError
 from robots.scenario import RobotDefaults, Scenario
 from robots.simulation import simulate
-from supervisor.export_cmd import run_export
-from supervisor.simulation_log import write_trace
+from supervisor.offline.export_cmd import run_export
+from supervisor.offline.simulation_log import write_trace
 
 Row = tuple[Any, ...]
 

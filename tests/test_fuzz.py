@@ -54,16 +54,16 @@ from bus.recording import LoggedMessage, LogReader, LogWriter
 from bus.replay import ReplayError, ReplayPlan, TopicFilter
 from bus.session import ShutdownFlag
 from robots.errors import LogError, ScenarioError
-from robots.node import RobotNode
+from robots.node.process import RobotNode
 from robots.scenario import Scenario, load_scenario, parse_scenario
-from supervisor.log_series import load_series
-from supervisor.validation import (
+from supervisor.live.validation import (
     MAX_DURATION_S,
     FleetView,
     RequestRejectedError,
     RobotView,
     plan_request,
 )
+from supervisor.offline.log_series import load_series
 
 Json = Any
 
@@ -81,7 +81,7 @@ _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
 _SOURCE = "fuzz-source.toml"
 _MAGIC = b"\x89MCAP0\r\n"
 
-# -- hostile values ---------------------------------------------------------------------------
+# -- hostile values ------------------------------------------------------------------------
 
 _SPECIAL_FLOATS = [
     math.nan, math.inf, -math.inf, 1e308, -1e308, sys.float_info.max, 5e-324, -0.0, 0.0,
@@ -184,7 +184,7 @@ def _floats_in(value: Any) -> Iterator[float]:
             yield from _floats_in(v)
 
 
-# -- valid instances of every wire model -----------------------------------------------------
+# -- valid instances of every wire model ---------------------------------------------------
 
 _SCENARIO_DOC: dict[str, Json] = {
     "name": "fuzz", "duration_s": 10.0, "control_rate_hz": 20.0, "predict_leader": False,
@@ -305,7 +305,7 @@ def _decodes_cleanly_or_raises_message_error(model: type[BaseModel], data: bytes
     assert decode(model, result.model_dump_json()) == result
 
 
-# -- bus.messages.decode ----------------------------------------------------------------------
+# -- bus.messages.decode -------------------------------------------------------------------
 
 
 def test_every_valid_example_decodes_and_round_trips() -> None:
@@ -388,7 +388,7 @@ def test_decode_accepts_every_buffer_type_it_declares(wrap: Callable[[bytes], An
         decode(FormationCommand, wrap(b"x" + data))
 
 
-# -- robots.scenario --------------------------------------------------------------------------
+# -- robots.scenario -----------------------------------------------------------------------
 
 
 def _assert_one_line_scenario_error(exc: ScenarioError, source: str = _SOURCE) -> None:
@@ -525,7 +525,7 @@ def test_load_scenario_of_a_directory_or_missing_file_raises_scenario_error(
         _assert_one_line_scenario_error(caught.value, str(path))
 
 
-# -- supervisor.validation.plan_request -------------------------------------------------------
+# -- supervisor.live.validation.plan_request -----------------------------------------------
 
 _coord = st.floats(-5.0, 5.0)
 _angle = st.floats(-math.pi, math.pi)
@@ -691,7 +691,7 @@ def test_plan_request_rejects_a_non_finite_shape_duration(duration_s: float) -> 
         _plan(request)
 
 
-# -- bus.keys ---------------------------------------------------------------------------------
+# -- bus.keys ------------------------------------------------------------------------------
 
 _segments = st.sampled_from([
     "formation", "f", "fleet-1", "robot", "state", "command", "scenario", "clock", "start",
@@ -773,7 +773,7 @@ def test_parse_key_returns_none_for_a_key_with_an_invalid_name(key: str) -> None
     assert parse_key(key) is None
 
 
-# -- bus.replay -------------------------------------------------------------------------------
+# -- bus.replay ----------------------------------------------------------------------------
 
 _patterns = _keys | st.sampled_from(["**", "*", "$*", "a/**/**", "a/*b", "a/$*b", "#", "?",
                                      "a\ud800", "\x00", "formation/*/robot/*/state"])
@@ -827,7 +827,7 @@ def test_replay_plan_build_rejects_an_offset_too_large_to_count_in_nanoseconds(
         ReplayPlan.build([_logged("formation/f/clock/tick", 0)], start_offset_s=start_offset_s)
 
 
-# -- bus.recording.LogReader and supervisor.log_series.load_series ----------------------------
+# -- bus.recording.LogReader and supervisor.offline.log_series.load_series -----------------
 
 
 def _recording() -> bytes:
@@ -1001,7 +1001,7 @@ def test_load_series_counts_a_deeply_nested_state_as_invalid(fuzz_dir: Path) -> 
     assert load_series(path).invalid_messages == 1
 
 
-# -- robots.node callbacks --------------------------------------------------------------------
+# -- robots.node.process callbacks ---------------------------------------------------------
 
 
 class _Payload:
@@ -1059,6 +1059,7 @@ _HOSTILE_PAYLOADS = [
 ]
 
 
+@pytest.mark.fleet
 def test_robot_node_callbacks_count_every_hostile_payload_as_rejected(
     follower_node: RobotNode,
 ) -> None:
@@ -1083,6 +1084,7 @@ def test_robot_node_callbacks_count_every_hostile_payload_as_rejected(
         assert _fed(node, callback, message.model_dump_json().encode(), key) == 1
 
 
+@pytest.mark.fleet
 def test_robot_node_callbacks_accept_valid_messages_without_a_rejection(
     follower_node: RobotNode,
 ) -> None:
@@ -1094,6 +1096,7 @@ def test_robot_node_callbacks_accept_valid_messages_without_a_rejection(
     assert node.inbox.latest["leader"] == _LEADER_STATE
 
 
+@pytest.mark.fleet
 @_FEW
 @given(data=st.data())
 def test_robot_node_rejects_exactly_the_commands_and_leader_states_that_do_not_decode(

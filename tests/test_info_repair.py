@@ -32,9 +32,9 @@ from bus.recording import LogWriter
 from robots.errors import LogError
 from robots.scenario import Scenario
 from robots.simulation import simulate
-from supervisor.info_cmd import MCAP_MAGIC, LogInfo, check_log_start, log_info, run_info
-from supervisor.repair_cmd import repair_log, run_repair
-from supervisor.simulation_log import write_trace
+from supervisor.offline.info_cmd import MCAP_MAGIC, LogInfo, check_log_start, log_info, run_info
+from supervisor.offline.repair_cmd import repair_log, run_repair
+from supervisor.offline.simulation_log import write_trace
 
 WALL_EPOCH_NS = 1_700_000_000 * 10**9  # 2023-11-14T22:13:20Z
 FLEET = "f"

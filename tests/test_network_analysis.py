@@ -14,6 +14,8 @@ from mcap.reader import make_reader
 from fleet_helpers import formation, free_endpoint
 from supervisor.cli import main
 
+pytestmark = pytest.mark.fleet
+
 LIVE = """
 name = "{name}"
 duration_s = 4.0

@@ -29,6 +29,8 @@ import pytest
 
 from bus.messages import FleetStatus, RobotState, decode
 
+pytestmark = pytest.mark.fleet
+
 FLEET = "netcut"
 PORT = 7447
 """Fixed: each run has its own namespaces, so ports never collide."""

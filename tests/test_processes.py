@@ -19,6 +19,8 @@ from bus.messages import Pose2D, RobotState, Twist2D, WheelSpeeds
 from bus.session import client_config, settle
 from fleet_helpers import free_endpoint, wait_alive
 
+pytestmark = pytest.mark.fleet
+
 
 def _spawn(*args: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, "-m", "supervisor.cli", *args],

@@ -18,7 +18,7 @@ from bus.recording import LogReader, LogWriter
 from robots.errors import LogError
 from robots.scenario import Scenario
 from robots.simulation import simulate
-from supervisor.simulation_log import write_trace
+from supervisor.offline.simulation_log import write_trace
 
 
 def _state(seq: int, robot_id: str = "leader") -> RobotState:

@@ -20,6 +20,8 @@ from bus.session import client_config
 from fleet_helpers import free_endpoint, wait_alive
 from robots.errors import LogError
 
+pytestmark = pytest.mark.fleet
+
 
 def _msg(topic: str, t_ms: int) -> LoggedMessage:
     return LoggedMessage(topic, "formation.RobotState", 1, t_ms * 1_000_000, 0, 0, b"{}")

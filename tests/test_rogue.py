@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zenoh
 
 from bus.keys import (
@@ -36,7 +37,9 @@ from bus.messages import (
 from bus.recording import LogReader
 from bus.session import client_config
 from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
-from supervisor.analysis import load_series
+from supervisor.offline.analysis import load_series
+
+pytestmark = pytest.mark.fleet
 
 FLEET = """
 name = "rogue"
@@ -138,8 +141,10 @@ def test_a_rogue_client_on_every_key_crashes_nothing_and_the_formation_holds(
             # Every robot keeps publishing, and keeps its formation.
             n = len(watch.states)
             for rid in ROBOTS:
-                watch.wait_for(lambda s, rid=rid: s.robot_id == rid and s.mode != "holding"
-                               and s.rejected_messages > 0, after=n, timeout_s=20.0)
+                def recovered(s: RobotState, rid: str = rid) -> bool:
+                    return s.robot_id == rid and s.mode != "holding" and s.rejected_messages > 0
+
+                watch.wait_for(recovered, after=n, timeout_s=20.0)
         result = formation("command", "status", "--json", "--fleet", "rogue", "--connect",
                            endpoint, timeout_s=30)
         status = json.loads(result.stdout)

@@ -19,7 +19,9 @@ from bus.messages import FormationCommand, Pose2D, RobotState, Twist2D, WheelSpe
 from bus.recording import LogReader
 from bus.session import client_config
 from fleet_helpers import formation, free_endpoint, processes_mentioning, start_fleet
-from supervisor.analysis import load_series
+from supervisor.offline.analysis import load_series
+
+pytestmark = pytest.mark.fleet
 
 SCENARIO = """
 name = "guarded"

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from supervisor.shapes import SHAPES, shape_slots
+from supervisor.live.shapes import SHAPES, shape_slots
 
 FOLLOWERS = ["a", "b", "c", "d", "e"]
 

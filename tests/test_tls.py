@@ -22,7 +22,8 @@ from bus.recording import LogReader
 from bus.session import client_config
 from fleet_helpers import formation, free_endpoint, processes_mentioning
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
+pytestmark = [pytest.mark.fleet,
+              pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")]
 
 
 def _openssl(*args: str | Path) -> None:

@@ -8,7 +8,7 @@ from itertools import count
 import pytest
 
 from bus.messages import SetRequest, ShapeRequest
-from supervisor.validation import (
+from supervisor.live.validation import (
     WHEEL_MARGIN,
     FleetView,
     RequestRejectedError,

@@ -14,7 +14,7 @@ from bus.keys import parse_key, settle_key
 from bus.recording import LogReader
 from bus.replay import ReplayPlan, replay
 from bus.session import ShutdownFlag, client_config, open_session
-from supervisor.progress import Progress
+from supervisor.offline.progress import Progress
 
 __all__ = ["run_replay"]
 

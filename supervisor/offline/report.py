@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TextIO
 
-from supervisor.analysis import FollowerReport
-from supervisor.latency import TopicReport
+from supervisor.offline.analysis import FollowerReport
+from supervisor.offline.latency import TopicReport
 
 __all__ = ["print_follower_table", "print_network_tables"]
 

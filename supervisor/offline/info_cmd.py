@@ -30,7 +30,7 @@ from bus.messages import ScenarioMessage, decode
 from bus.recording import SCENARIO_METADATA, LoggedMessage, LogReader
 from robots.errors import FormationError, LogError
 from robots.scenario import Scenario
-from supervisor.progress import Progress
+from supervisor.offline.progress import Progress
 
 __all__ = [
     "INVALID_METADATA_KEY",

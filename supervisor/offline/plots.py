@@ -10,7 +10,7 @@ matplotlib.use("Agg")  # files only; never needs a display
 import matplotlib.pyplot as plt
 import numpy as np
 
-from supervisor.log_series import LoadedLog
+from supervisor.offline.log_series import LoadedLog
 
 __all__ = ["write_network_figures", "write_paper_figures"]
 
@@ -61,7 +61,7 @@ def write_paper_figures(log: LoadedLog, out_dir: str | Path) -> list[Path]:
 
 def write_network_figures(log: LoadedLog, out_dir: str | Path) -> list[Path]:
     """latency_cdf.png (per robot-state link) and leader_age.png (age over time)."""
-    from supervisor.latency import leader_age_ms
+    from supervisor.offline.latency import leader_age_ms
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 """Offline analysis of a formation recording: formation error figures per follower,
-and what the network cost (``supervisor.latency``) and what sampling and the network
-cost against the ideal system (``supervisor.ideal``)."""
+and what the network cost (``supervisor.offline.latency``) and what sampling and the network
+cost against the ideal system (``supervisor.offline.ideal``)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel
 
-from supervisor.ideal import IdealComparison, against_ideal
-from supervisor.latency import AgeReport, TopicReport, age_report, topic_report
-from supervisor.log_series import LoadedLog, RobotSeries, load_series
+from supervisor.offline.ideal import IdealComparison, against_ideal
+from supervisor.offline.latency import AgeReport, TopicReport, age_report, topic_report
+from supervisor.offline.log_series import LoadedLog, RobotSeries, load_series
 
 __all__ = [
     "SETTLE_BAND_M",

@@ -17,7 +17,7 @@ from bus.messages import FormationCommand, SetRequest, ShapeRequest
 from robots.angles import wrap_angle
 from robots.controller import relative_position
 from robots.errors import FormationError
-from supervisor.shapes import shape_slots
+from supervisor.live.shapes import shape_slots
 
 __all__ = [
     "MAX_DURATION_S",

@@ -5,9 +5,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from supervisor.analysis import analyze_series, load_series
-from supervisor.progress import Progress
-from supervisor.report import print_follower_table, print_network_tables
+from supervisor.offline.analysis import analyze_series, load_series
+from supervisor.offline.progress import Progress
+from supervisor.offline.report import print_follower_table, print_network_tables
 
 __all__ = ["run_analyze"]
 
@@ -41,7 +41,7 @@ def run_analyze(
             json_out.parent.mkdir(parents=True, exist_ok=True)
             json_out.write_text(text + "\n", encoding="utf-8")
     if plots_dir is not None:
-        from supervisor.plots import write_network_figures, write_paper_figures
+        from supervisor.offline.plots import write_network_figures, write_paper_figures
 
         for p in write_paper_figures(log, plots_dir) + write_network_figures(log, plots_dir):
             print(f"wrote {p}")

@@ -40,11 +40,12 @@ from bus.messages import (
     StartMessage,
     TickMessage,
     decode,
+    make_state,
     stamp_encoded_state,
 )
 from bus.session import ShutdownFlag, client_config, open_session
-from robots.agent import Pose, decide, leader_pose_at, make_state
 from robots.controller import relative_position
+from robots.decision import Pose, decide, leader_pose_at
 from robots.fleet import RobotSpec, build_fleet, tick_phases
 from robots.plant import step_pose
 from robots.reference import ReferenceChange, ReferenceSchedule
@@ -308,7 +309,8 @@ class RobotNode:
             state = self.inbox.latest.get(switch.leader)
         if state is None or self.reference is None:
             return False
-        rel = relative_position(np.asarray(self.pose), np.asarray(leader_pose_at(state, t_s, True)),
+        leader_pose = leader_pose_at(state.leader_sample(), t_s, True)
+        rel = relative_position(np.asarray(self.pose), np.asarray(leader_pose),
                                 self.spec.lookahead_m)
         now = self.reference.sample(t_s)
         c = switch.change
@@ -326,7 +328,8 @@ class RobotNode:
     def _publish(self, t_s: float, leader: RobotState | None, fresh: bool, predict: bool
                  ) -> tuple[float, float]:
         decision = decide(
-            self.spec, self.pose, t_s, reference=self.reference, leader=leader,
+            self.spec, self.pose, t_s, reference=self.reference,
+            leader=None if leader is None else leader.leader_sample(),
             predict=predict, leader_fresh=fresh,
         )
         state = make_state(self.spec.robot_id, self.seq, 0, t_s, self.pose, decision,

@@ -9,9 +9,9 @@ import numpy as np
 import pydantic_core
 
 from bus.keys import scenario_key, state_key
-from bus.messages import RobotState, ScenarioMessage
+from bus.messages import RobotState, ScenarioMessage, state_fields
 from bus.recording import LogWriter
-from robots.agent import Decision, state_fields
+from robots.decision import Decision
 from robots.errors import FormationError
 from robots.reference import ReferenceSample
 from robots.scenario import Scenario
@@ -42,7 +42,7 @@ def write_trace(
 
     The values are checked finite in bulk first; each robot's first state is validated as
     a RobotState, and the rest, the same layout with other numbers, are encoded straight
-    from ``robots.agent.state_fields`` (validating 150,000 states one by one cost more
+    from ``bus.messages.state_fields`` (validating 150,000 states one by one cost more
     than the simulation itself)."""
     followers = [i for i, lead in enumerate(trace.leader_ids) if lead is not None]
     checked = [trace.pose, trace.twist, trace.wheels, trace.reference[:, followers],

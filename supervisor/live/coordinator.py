@@ -49,7 +49,7 @@ from bus.messages import (
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.fleet import build_fleet
 from robots.scenario import Scenario
-from supervisor.validation import FleetView, RequestRejectedError, RobotView, plan_request
+from supervisor.live.validation import FleetView, RequestRejectedError, RobotView, plan_request
 
 __all__ = ["COMMAND_LEAD_S", "START_DELAY_S", "Supervisor", "run_supervisor"]
 

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel
 
-from supervisor.log_series import RobotSeries, TopicSeries
+from supervisor.offline.log_series import RobotSeries, TopicSeries
 
 __all__ = ["AgeBin", "AgeReport", "TopicReport", "age_report", "topic_report"]
 

@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict
 
 from bus.recording import LogReader
 from robots.errors import LogError
-from supervisor.info_cmd import (
+from supervisor.offline.info_cmd import (
     ChannelResolver,
     LogStatus,
     ScanProgress,

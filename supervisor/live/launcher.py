@@ -26,6 +26,7 @@ import zenoh
 from bus.access import FleetIdentities, write_secure_configs
 from bus.keys import alive_pattern, status_key
 from bus.messages import FleetStatus, MessageError, decode
+from bus.recording import default_log_path
 from bus.session import (
     SessionError,
     ShutdownBeforeOpenError,
@@ -268,8 +269,6 @@ def _command_lines(opts: LaunchOptions, scenario: Scenario, record: Path) -> dic
 
 def run_fleet(opts: LaunchOptions) -> int:
     """Launch, run and stop a whole fleet; returns the exit code of ``formation run``."""
-    from supervisor.cli import default_log_path
-
     out = opts.out
     scenario = load_scenario(opts.scenario_path)
     _check_listen(opts.listen)
@@ -391,8 +390,8 @@ def run_fleet(opts: LaunchOptions) -> int:
 
 
 def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: TextIO) -> None:
-    from supervisor.analysis import analyze_series, load_series
-    from supervisor.report import print_follower_table
+    from supervisor.offline.analysis import analyze_series, load_series
+    from supervisor.offline.report import print_follower_table
 
     try:
         log = load_series(record)

@@ -6,12 +6,13 @@ import sys
 import time
 from pathlib import Path
 
+from bus.recording import default_log_path
 from robots.scenario import load_scenario
 from robots.simulation import simulate
-from supervisor.analysis import analyze_series, load_series
-from supervisor.progress import Progress
-from supervisor.report import print_follower_table
-from supervisor.simulation_log import write_trace
+from supervisor.offline.analysis import analyze_series, load_series
+from supervisor.offline.progress import Progress
+from supervisor.offline.report import print_follower_table
+from supervisor.offline.simulation_log import write_trace
 
 __all__ = ["run_simulate"]
 
@@ -23,8 +24,6 @@ def run_simulate(
     sampled: bool = False,
     duration_s: float | None = None,
 ) -> int:
-    from supervisor.cli import default_log_path
-
     scenario = load_scenario(scenario_path)
     fleet = scenario.name
     path = out if out is not None else default_log_path(fleet, "sim")
