@@ -56,8 +56,7 @@ import numpy as np
 import pydantic_core
 from mcap.reader import make_reader
 
-from benchmarks.bench_lockstep import die_with_parent, kill_group
-from benchmarks.common import script_main
+from benchmarks.common import die_with_parent, kill_group, script_main
 from benchmarks.fleets import wedge_fleet
 from bus.keys import scenario_key, start_key, state_key
 from bus.messages import RobotState, ScenarioMessage, StartMessage, decode

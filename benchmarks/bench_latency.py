@@ -39,8 +39,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from benchmarks.bench_lockstep import die_with_parent, free_endpoint, kill_group
-from benchmarks.common import paced_ticks, script_main
+from benchmarks.common import die_with_parent, free_endpoint, kill_group, paced_ticks, script_main
 from bus.keys import alive_key, start_key, state_key
 from bus.messages import RobotState, StartMessage, decode
 from bus.session import client_config, open_session

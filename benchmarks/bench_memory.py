@@ -4,7 +4,7 @@ a bare Python process holding a zenoh client session.
 Run: ``python -m benchmarks.bench_memory [--robots 5,20] [--duration-s 10]``.
 
 Each case writes ``benchmarks.fleets.wedge_fleet_toml(n, duration)`` to a temporary file
-and runs the real launcher on a free loopback port (``bench_lockstep.run_formation``).
+and runs the real launcher on a free loopback port (``benchmarks.common.run_formation``).
 While it runs, every ``--poll-s`` each process of the run is read from /proc: ``VmRSS``
 of ``status`` and ``Pss``, ``Private_Clean + Private_Dirty`` (USS: what the process
 alone holds) of ``smaps_rollup``; a process's figure is its peak over the run. PSS
@@ -33,15 +33,15 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from benchmarks.bench_lockstep import (
+from benchmarks.common import (
     die_with_parent,
     free_endpoint,
     kill_group,
     robot_counts,
     role_of,
     run_formation,
+    script_main,
 )
-from benchmarks.common import script_main
 from benchmarks.fleets import wedge_fleet_toml
 
 __all__ = ["main"]

@@ -43,14 +43,15 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_lockstep import (
+from benchmarks.common import (
     ROLES,
     CpuSamples,
     free_endpoint,
+    paced_ticks,
     robot_counts,
     run_formation,
+    script_main,
 )
-from benchmarks.common import paced_ticks, script_main
 from benchmarks.fleets import wedge_fleet, wedge_fleet_toml
 from benchmarks.raw_fleet import RawFleet, run_raw_fleet
 from bus.keys import parse_key

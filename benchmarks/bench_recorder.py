@@ -50,8 +50,7 @@ from pathlib import Path
 import zenoh
 from mcap.reader import make_reader
 
-from benchmarks.bench_lockstep import die_with_parent, free_endpoint, kill_group
-from benchmarks.common import script_main
+from benchmarks.common import CLOCK_TICK_S, die_with_parent, free_endpoint, kill_group, script_main
 from bus.keys import alive_key, alive_pattern, fleet_pattern, state_key
 from bus.messages import (
     ErrorState,
@@ -88,7 +87,6 @@ STOP_GRACE_S = 20.0
 """How long a sink gets to finish after SIGINT (the recorder writes its summary)."""
 WRITE_PATH_MESSAGES = 50_000
 """Messages of the in-process timing of the recorder's write path."""
-_CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 _PAGE_B = os.sysconf("SC_PAGE_SIZE")
 
 
@@ -175,7 +173,7 @@ def _cpu_rss(pid: int) -> tuple[float, int] | None:
     except OSError:
         return None
     fields = stat.rpartition(")")[2].split()
-    return (int(fields[11]) + int(fields[12])) * _CLOCK_TICK_S, int(fields[21]) * _PAGE_B
+    return (int(fields[11]) + int(fields[12])) * CLOCK_TICK_S, int(fields[21]) * _PAGE_B
 
 
 # -- the publishers and the counting subscriber (run in their own processes) -------------

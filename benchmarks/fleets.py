@@ -3,10 +3,10 @@ straight-driving) leader."""
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 from robots.scenario import Scenario
+from robots.scenario_toml import scenario_toml
 
 __all__ = ["wedge_fleet", "wedge_fleet_toml"]
 
@@ -47,29 +47,8 @@ def wedge_fleet(robots: int, duration_s: float, name: str = "bench",
     return Scenario.model_validate(_wedge_data(robots, duration_s, name, path))
 
 
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)  # a JSON string of plain ids is a TOML basic string
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
-    raise TypeError(f"no TOML form for {type(value).__name__}")
-
-
 def wedge_fleet_toml(robots: int, duration_s: float, name: str = "bench",
                      path: str = "circle") -> str:
     """``wedge_fleet(robots, duration_s, name, path)`` as the text of a scenario file, for
     runs whose processes read the scenario from disk."""
-    data = _wedge_data(robots, duration_s, name, path)
-    lines = [f"name = {_toml_value(data['name'])}", f"duration_s = {data['duration_s']!r}",
-             "", "[robot]"]
-    lines += [f"{k} = {_toml_value(v)}" for k, v in data["robot"].items()]
-    for entry in data["robots"]:
-        lines += ["", "[[robots]]"]
-        lines += [f"{k} = {_toml_value(v)}" for k, v in entry.items()]
-    return "\n".join(lines) + "\n"
+    return scenario_toml(_wedge_data(robots, duration_s, name, path))

@@ -33,8 +33,7 @@ from typing import Any
 
 import zenoh
 
-from benchmarks.bench_lockstep import die_with_parent, free_endpoint, kill_group
-from benchmarks.common import paced_ticks, script_main
+from benchmarks.common import die_with_parent, free_endpoint, kill_group, paced_ticks, script_main
 from benchmarks.fleets import wedge_fleet
 from bus.session import client_config, open_session
 from robots.fleet import build_fleet, tick_phases

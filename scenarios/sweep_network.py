@@ -16,28 +16,19 @@ import sys
 import tempfile
 import tomllib
 from pathlib import Path
+from typing import Any
+
+from robots.scenario_toml import scenario_toml
 
 HERE = Path(__file__).resolve().parent
 
 
-def _toml(base: dict, delay_ms: float, predict: bool) -> str:  # type: ignore[type-arg]
-    lines = [f'name = "{base["name"]}"', f"duration_s = {base['duration_s']}",
-             f"predict_leader = {'true' if predict else 'false'}",
-             f"leader_timeout_s = {max(0.5, 3 * delay_ms / 1000)}",
-             f"[robot]\ngains = {base['robot']['gains']}",
-             f"[network]\ndelay_ms = {delay_ms}\njitter_ms = {base['network']['jitter_ms']}\n"
-             f"loss = {base['network']['loss']}\nseed = {base['network']['seed']}"]
-    for r in base["robots"]:
-        entry = [f'id = "{r["id"]}"']
-        if "leader" in r:
-            entry += [f'leader = "{r["leader"]}"', f"l_m = {r['l_m']}", f"phi_deg = {r['phi_deg']}"]
-        if "trajectory" in r:
-            t = r["trajectory"]
-            fields = (f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {v}"
-                      for k, v in t.items())
-            entry.append("trajectory = { " + ", ".join(fields) + " }")
-        lines.append("[[robots]]\n" + "\n".join(entry))
-    return "\n".join(lines) + "\n"
+def _toml(base: dict[str, Any], delay_ms: float, predict: bool) -> str:
+    """``base`` with the network delay, leader prediction and a leader timeout that fits
+    the delay, as a scenario file."""
+    network = {**base["network"], "delay_ms": delay_ms}
+    return scenario_toml({**base, "predict_leader": predict,
+                          "leader_timeout_s": max(0.5, 3 * delay_ms / 1000), "network": network})
 
 
 def main() -> int:
