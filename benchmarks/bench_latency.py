@@ -44,6 +44,7 @@ from benchmarks.common import paced_ticks, script_main
 from bus.keys import alive_key, start_key, state_key
 from bus.messages import RobotState, StartMessage, decode
 from bus.session import client_config, open_session
+from robots.scenario import tick_count
 
 __all__ = ["main"]
 
@@ -256,7 +257,7 @@ class _Bench:
 
     def formation(self) -> _Run:
         self.runs += 1
-        ticks = max(1, int(np.floor(self.duration_s * self.rate_hz + 1e-9)))
+        ticks = tick_count(self.duration_s, self.rate_hz)
         out = self.children.logs / f"formation-{self.runs}.json"
         receiver = self._receiver(state_key(FLEET, ROBOT), "state", ticks + 1, out)
         self.robot_alive.clear()
@@ -281,7 +282,7 @@ class _Bench:
 
     def raw(self, size: int) -> _Run:
         self.runs += 1
-        count = max(1, int(np.floor(self.duration_s * self.rate_hz + 1e-9))) + 1
+        count = tick_count(self.duration_s, self.rate_hz) + 1
         out = self.children.logs / f"raw-{self.runs}.json"
         receiver = self._receiver(RAW_KEY, "raw", count, out)
         publisher = self.children.spawn(

@@ -58,6 +58,7 @@ from bus.messages import StartMessage, decode, make_state
 from bus.recording import LogReader
 from robots.decision import decide
 from robots.fleet import build_fleet, tick_phases
+from robots.scenario import tick_count
 from robots.simulation import simulate
 from supervisor.offline.analysis import analyze_series, load_series
 
@@ -152,7 +153,7 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
     ideal = simulate(scenario, sampled=True).error[-1]
     ideal_finals = np.hypot(ideal[:, 0], ideal[:, 1])
     ideal_finals = ideal_finals[~np.isnan(ideal_finals)]
-    ticks = max(1, int(np.floor(duration_s * RATE_HZ + 1e-9)))
+    ticks = tick_count(duration_s, RATE_HZ)
     return _Case(
         robots=robots, alive_after_s=result.alive_after_s,
         cpu_cores=sum(by_role.values()) / wall_s if wall_s > 0 else float("nan"),

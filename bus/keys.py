@@ -19,6 +19,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from robots.ids import ID_PATTERN
+
 __all__ = [
     "ROOT",
     "KeyInfo",
@@ -42,7 +44,7 @@ __all__ = [
 ]
 
 ROOT = "formation"
-_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
+_NAME = re.compile(ID_PATTERN)
 
 
 def _checked(name: str, what: str) -> str:

@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from robots.decision import Decision, LeaderRef, LeaderSample, RobotMode
 from robots.errors import FormationError
+from robots.ids import ID_PATTERN
 from robots.scenario import Scenario
 
 __all__ = [
@@ -54,7 +55,7 @@ M = TypeVar("M", bound=BaseModel)
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Seq = Annotated[int, Field(ge=0, lt=2**63)]
 StampNs = Annotated[int, Field(ge=0, lt=2**63)]
-Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")]
+Name = Annotated[str, Field(pattern=ID_PATTERN)]
 
 
 class MessageError(FormationError, ValueError):

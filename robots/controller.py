@@ -22,8 +22,8 @@ from robots.reference import ReferenceSample
 FloatOrArray = float | NDArray[np.float64]
 
 __all__ = [
+    "ErrorTerms",
     "FollowerCommand",
-    "FormationError",
     "LawTerms",
     "ScalarLawTerms",
     "follower_command",
@@ -40,8 +40,9 @@ Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class FormationError:
-    """Errors e^x, e^y (leader body frame, m) and e^theta = theta_j - theta_i (rad)."""
+class ErrorTerms:
+    """A follower's formation errors: e^x, e^y (leader body frame, m) and
+    e^theta = theta_j - theta_i (rad), each ``(...)`` over the batch of robots."""
 
     ex_m: Array
     ey_m: Array
@@ -61,7 +62,7 @@ class FollowerCommand:
     left_rad_s: Array
     right_rad_s: Array
     saturated: NDArray[np.bool_]
-    error: FormationError
+    error: ErrorTerms
 
 
 def relative_position(follower_pose: Array, leader_pose: Array, lookahead_m: ArrayLike) -> Array:
@@ -75,12 +76,12 @@ def relative_position(follower_pose: Array, leader_pose: Array, lookahead_m: Arr
 
 def formation_error(
     follower_pose: Array, leader_pose: Array, reference: ReferenceSample, lookahead_m: ArrayLike
-) -> FormationError:
+) -> ErrorTerms:
     """e = l* - l in the leader frame, and the heading error wrapped into (-pi, pi]."""
     rel = relative_position(follower_pose, leader_pose, lookahead_m)
     lsx = reference.l_m * np.cos(reference.phi_rad)
     lsy = reference.l_m * np.sin(reference.phi_rad)
-    return FormationError(
+    return ErrorTerms(
         ex_m=lsx - rel[..., 0],
         ey_m=lsy - rel[..., 1],
         etheta_rad=wrap_angle(follower_pose[..., 2] - leader_pose[..., 2]),
@@ -101,7 +102,7 @@ class LawTerms:
     cos_e: Array
     sin_e: Array
     lookahead_m: Array
-    error: FormationError
+    error: ErrorTerms
 
 
 def law_terms(
@@ -190,7 +191,7 @@ def formation_twist(
     reference: ReferenceSample,
     gains_per_s: tuple[ArrayLike, ArrayLike],
     lookahead_m: ArrayLike,
-) -> tuple[Array, Array, FormationError]:
+) -> tuple[Array, Array, ErrorTerms]:
     """The linearising law: the (v_j, w_j) that make de^x/dt = -k1 e^x, de^y/dt = -k2 e^y.
 
     P = k1 e^x + w_i e^y + f1, Q = k2 e^y - w_i e^x + f2 with

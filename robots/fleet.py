@@ -25,7 +25,14 @@ from robots.scenario import (
 )
 from robots.trajectory import SegmentPlan, circle, figure_eight, line, standstill, waypoints
 
-__all__ = ["RobotSpec", "build_fleet", "depth_levels", "scheduled_change", "tick_phases"]
+__all__ = [
+    "RobotSpec",
+    "build_fleet",
+    "depth_levels",
+    "initial_reference",
+    "scheduled_change",
+    "tick_phases",
+]
 
 
 @dataclass(frozen=True)
@@ -71,6 +78,11 @@ def scheduled_change(
     return ReferenceChange(t0_s=t0_s, duration_s=duration_s, l_m=l_m, phi_rad=phi)
 
 
+def initial_reference(config: RobotConfig) -> ReferenceSchedule:
+    """A follower's reference as its scenario entry sets it, before any scheduled change."""
+    return ReferenceSchedule.constant(config.l_m, math.radians(config.phi_deg))
+
+
 def build_fleet(scenario: Scenario) -> dict[str, RobotSpec]:
     """Robot specs keyed by id, in an order where every leader comes before its followers."""
     configs = {r.id: r for r in scenario.robots}
@@ -91,7 +103,7 @@ def build_fleet(scenario: Scenario) -> dict[str, RobotSpec]:
             )
         else:
             leader = build(cfg.leader)
-            reference = ReferenceSchedule.constant(cfg.l_m, math.radians(cfg.phi_deg))
+            reference = initial_reference(cfg)
             for c in scenario.commands:
                 if c.robot == robot_id:
                     reference = reference.with_change(

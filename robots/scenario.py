@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from robots.errors import ScenarioError
+from robots.ids import ID_PATTERN
 
 __all__ = [
     "CircleTrajectory",
@@ -31,13 +32,13 @@ __all__ = [
     "WaypointsTrajectory",
     "load_scenario",
     "parse_scenario",
+    "tick_count",
 ]
 
-_ID_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$"
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-RobotId = Annotated[str, Field(pattern=_ID_PATTERN)]
+RobotId = Annotated[str, Field(pattern=ID_PATTERN)]
 
 
 class _Strict(BaseModel):
@@ -184,7 +185,7 @@ def _paper_robots() -> list[RobotConfig]:
 class Scenario(_Strict):
     """A whole run: the fleet, its timing and its scheduled formation changes."""
 
-    name: Annotated[str, Field(pattern=_ID_PATTERN)] = "paper"
+    name: Annotated[str, Field(pattern=ID_PATTERN)] = "paper"
     duration_s: Annotated[float, Field(gt=0.0, le=86400.0, allow_inf_nan=False)] = 20.0
     control_rate_hz: Annotated[float, Field(gt=0.0, le=10000.0, allow_inf_nan=False)] = 50.0
     predict_leader: bool = True
@@ -238,14 +239,14 @@ class Scenario(_Strict):
                 return r
         raise KeyError(robot_id)
 
-    def leader_timeout(self) -> float:
-        """Age after which a leader state is stale: ``leader_timeout_s``, or 5 periods."""
+    def effective_leader_timeout_s(self) -> float:
+        """Age (s) after which a leader state is stale: ``leader_timeout_s``, or 5 periods."""
         if self.leader_timeout_s is not None:
             return self.leader_timeout_s
         return 5.0 / self.control_rate_hz
 
-    def min_separation(self) -> float:
-        """Smallest l* a command may ask for: ``min_separation_m``, or by default
+    def effective_min_separation_m(self) -> float:
+        """Smallest l* (m) a command may ask for: ``min_separation_m``, or by default
         2 (D + r) + d of the largest robot, so that with |p_j - p_i| >= l* - d two robot
         bodies of radius D + r cannot touch wherever the look-ahead point sits."""
         if self.min_separation_m is not None:
@@ -258,7 +259,14 @@ class Scenario(_Strict):
 
     def tick_count(self) -> int:
         """Number of control periods in the run (the last state is at tick_count)."""
-        return max(1, math.floor(self.duration_s * self.control_rate_hz + 1e-9))
+        return tick_count(self.duration_s, self.control_rate_hz)
+
+
+def tick_count(duration_s: float, control_rate_hz: float) -> int:
+    """Control periods in a run of ``duration_s`` at ``control_rate_hz``: at least one, and a
+    duration a rounding error short of a whole period still counts it. A run has
+    ``tick_count + 1`` states per robot, at ticks 0 to ``tick_count``."""
+    return max(1, math.floor(duration_s * control_rate_hz + 1e-9))
 
 
 def _field_path(loc: tuple[int | str, ...]) -> str:

@@ -54,7 +54,7 @@ from bus.recording import LoggedMessage, LogReader, LogWriter
 from bus.replay import ReplayError, ReplayPlan, TopicFilter
 from bus.session import ShutdownFlag
 from robots.errors import LogError, ScenarioError
-from robots.node.process import RobotNode
+from robots.node.robot import RobotNode
 from robots.scenario import Scenario, load_scenario, parse_scenario
 from supervisor.live.validation import (
     MAX_DURATION_S,
@@ -1001,7 +1001,7 @@ def test_load_series_counts_a_deeply_nested_state_as_invalid(fuzz_dir: Path) -> 
     assert load_series(path).invalid_messages == 1
 
 
-# -- robots.node.process callbacks ---------------------------------------------------------
+# -- robots.node callbacks (robots.node.inbox) ---------------------------------------------
 
 
 class _Payload:
@@ -1031,13 +1031,10 @@ def follower_node() -> Iterator[RobotNode]:
         config.insert_json5(key, json.dumps(value))
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     session = zenoh.open(config)
-    node: RobotNode | None = None
     try:
-        node = RobotNode(Scenario(), "follower", session, "fuzz", ShutdownFlag())
-        yield node
+        with RobotNode(Scenario(), "follower", session, "fuzz", ShutdownFlag()) as node:
+            yield node
     finally:
-        if node is not None:
-            node.close()
         session.close()
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
@@ -1065,21 +1062,21 @@ def test_robot_node_callbacks_count_every_hostile_payload_as_rejected(
 ) -> None:
     node = follower_node
     callbacks = [
-        (node._on_command, command_key("fuzz", "follower")),
-        (node._on_leader, state_key("fuzz", "leader")),
-        (node._on_start, keys.start_key("fuzz")),
-        (node._on_tick, keys.tick_key("fuzz")),
+        (node.inbox.on_command, command_key("fuzz", "follower")),
+        (node.inbox.on_leader, state_key("fuzz", "leader")),
+        (node.inbox.on_start, keys.start_key("fuzz")),
+        (node.inbox.on_tick, keys.tick_key("fuzz")),
     ]
     for callback, key in callbacks:
         for payload in _HOSTILE_PAYLOADS:
             assert _fed(node, callback, payload, key) == 1, (callback.__name__, payload[:40])
     wrong = [
-        (node._on_command, _COMMAND.model_copy(update={"robot_id": "leader"})),
-        (node._on_command, _COMMAND.model_copy(update={"leader": "follower"})),
-        (node._on_leader, _LEADER_STATE.model_copy(update={"robot_id": "follower"})),
+        (node.inbox.on_command, _COMMAND.model_copy(update={"robot_id": "leader"})),
+        (node.inbox.on_command, _COMMAND.model_copy(update={"leader": "follower"})),
+        (node.inbox.on_leader, _LEADER_STATE.model_copy(update={"robot_id": "follower"})),
     ]
     for callback, message in wrong:
-        key = (command_key("fuzz", "follower") if callback == node._on_command
+        key = (command_key("fuzz", "follower") if callback == node.inbox.on_command
                else state_key("fuzz", "leader"))
         assert _fed(node, callback, message.model_dump_json().encode(), key) == 1
 
@@ -1089,9 +1086,9 @@ def test_robot_node_callbacks_accept_valid_messages_without_a_rejection(
     follower_node: RobotNode,
 ) -> None:
     node = follower_node
-    assert _fed(node, node._on_command, _COMMAND.model_dump_json().encode(),
+    assert _fed(node, node.inbox.on_command, _COMMAND.model_dump_json().encode(),
                 command_key("fuzz", "follower")) == 0
-    assert _fed(node, node._on_leader, _LEADER_STATE.model_dump_json().encode(),
+    assert _fed(node, node.inbox.on_leader, _LEADER_STATE.model_dump_json().encode(),
                 state_key("fuzz", "leader")) == 0
     assert node.inbox.latest["leader"] == _LEADER_STATE
 
@@ -1116,7 +1113,7 @@ def test_robot_node_rejects_exactly_the_commands_and_leader_states_that_do_not_d
         leader_ok = decode(RobotState, payload).robot_id == "leader"
     except MessageError:
         leader_ok = False
-    assert _fed(node, node._on_command, payload, command_key("fuzz", "follower")) == (
+    assert _fed(node, node.inbox.on_command, payload, command_key("fuzz", "follower")) == (
         0 if command_ok else 1)
-    assert _fed(node, node._on_leader, payload, state_key("fuzz", "leader")) == (
+    assert _fed(node, node.inbox.on_leader, payload, state_key("fuzz", "leader")) == (
         0 if leader_ok else 1)

@@ -48,7 +48,7 @@ from bus.messages import (
 )
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.fleet import build_fleet
-from robots.scenario import Scenario
+from robots.scenario import Scenario, tick_count
 from supervisor.live.validation import FleetView, RequestRejectedError, RobotView, plan_request
 
 __all__ = ["COMMAND_LEAD_S", "START_DELAY_S", "Supervisor", "run_supervisor"]
@@ -108,7 +108,7 @@ class Supervisor:
         self.shutdown = shutdown
         self.lockstep = lockstep
         self.duration_s = scenario.duration_s if duration_s is None else duration_s
-        self.ticks = max(1, math.floor(self.duration_s * scenario.control_rate_hz + 1e-9))
+        self.ticks = tick_count(self.duration_s, scenario.control_rate_hz)
         self.robot_ids = [r.id for r in scenario.robots]
         self.wait_for_recorder = wait_for_recorder
         self.view = _Knowledge()
@@ -225,7 +225,7 @@ class Supervisor:
                 twist=None if state is None else (state.twist.v_mps, state.twist.omega_rad_s),
                 reference=self.view.targets.get(rid),
             )
-        return FleetView(robots, self.scenario.min_separation())
+        return FleetView(robots, self.scenario.effective_min_separation_m())
 
     def _next_command_seq(self, robot_id: str) -> int:
         seq = self._command_seq.get(robot_id, 0)

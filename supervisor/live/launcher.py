@@ -35,7 +35,7 @@ from bus.session import (
     open_session,
 )
 from robots.errors import FormationError
-from robots.scenario import Scenario, load_scenario
+from robots.scenario import Scenario, load_scenario, tick_count
 
 __all__ = ["LaunchError", "LaunchOptions", "run_fleet"]
 
@@ -400,7 +400,7 @@ def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: Tex
         return
     report = analyze_series(record, log)
     print_follower_table(report.followers, out)
-    expected = max(1, int(duration_s * scenario.control_rate_hz + 1e-9)) + 1
+    expected = tick_count(duration_s, scenario.control_rate_hz) + 1
     gaps = 0
     short = 0
     for series in log.robots.values():

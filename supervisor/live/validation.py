@@ -17,6 +17,7 @@ from bus.messages import FormationCommand, SetRequest, ShapeRequest
 from robots.angles import wrap_angle
 from robots.controller import relative_position
 from robots.errors import FormationError
+from robots.rules import below_min_separation
 from supervisor.live.shapes import shape_slots
 
 __all__ = [
@@ -133,7 +134,7 @@ def _check_set(
             f"duration_s: {req.duration_s:g} s; expected more than 0 and at most "
             f"{MAX_DURATION_S:g} s"
         )
-    if req.l_m is not None and req.l_m < view.min_separation_m:
+    if below_min_separation(req.l_m, view.min_separation_m):
         raise RequestRejectedError(
             f"l_m: {req.l_m:g} m is below the fleet's min_separation_m of "
             f"{view.min_separation_m:g} m"
@@ -229,7 +230,7 @@ def _shape_sets(view: FleetView, req: ShapeRequest) -> list[SetRequest]:
             raise RequestRejectedError(
                 f"spacing_m: {req.spacing_m:g} m puts {slot.robot_id!r} out of any range"
             )
-        if slot.l_m < view.min_separation_m:
+        if below_min_separation(slot.l_m, view.min_separation_m):
             raise RequestRejectedError(
                 f"spacing_m: {req.spacing_m:g} m puts {slot.robot_id!r} {slot.l_m:g} m from its "
                 f"leader, below min_separation_m {view.min_separation_m:g} m"
