@@ -15,6 +15,7 @@ from robots.scenario import (
     Scenario,
     load_scenario,
     parse_scenario,
+    tick_count,
 )
 
 LEADER: dict[str, Any] = {"id": "leader"}
@@ -81,6 +82,38 @@ def test_tick_count_covers_the_duration(
 ) -> None:
     scenario = Scenario(control_rate_hz=control_rate_hz, duration_s=duration_s)
     assert scenario.tick_count() == ticks
+
+
+@pytest.mark.parametrize(
+    ("duration_s", "control_rate_hz", "ticks"),
+    [(20.0, 50.0, 1000), (0.58, 50.0, 29), (0.299999999999, 10.0, 3), (0.29, 10.0, 2),
+     (0.001, 50.0, 1)],
+    ids=["the paper run", "29 periods whose product is 28.999999999999996",
+         "a rounding error short of a whole tick", "a real fraction short",
+         "shorter than one period"],
+)
+def test_tick_count_of_a_duration_counts_whole_periods_and_at_least_one(
+    duration_s: float, control_rate_hz: float, ticks: int
+) -> None:
+    assert tick_count(duration_s, control_rate_hz) == ticks
+
+
+def test_a_scenario_s_tick_count_is_that_of_its_duration_and_rate() -> None:
+    scenario = Scenario(duration_s=7.3, control_rate_hz=30.0)
+    assert scenario.tick_count() == tick_count(7.3, 30.0) == 219
+
+
+def test_the_leader_timeout_in_effect_is_the_given_one_or_five_periods() -> None:
+    assert Scenario(control_rate_hz=50.0).effective_leader_timeout_s() == pytest.approx(0.1)
+    assert Scenario(leader_timeout_s=0.3).effective_leader_timeout_s() == 0.3
+
+
+def test_the_min_separation_in_effect_keeps_two_robot_bodies_apart_by_default() -> None:
+    # 2 (D + r) + d of the largest robot: the paper robot is D = 3 cm, r = 1 cm, d = 4 cm.
+    assert Scenario().effective_min_separation_m() == pytest.approx(0.12)
+    big = parse_scenario({"robots": [LEADER, {**FOLLOWER, "half_axle_m": 0.1}]})
+    assert big.effective_min_separation_m() == pytest.approx(2 * 0.11 + 0.04)
+    assert Scenario(min_separation_m=0.5).effective_min_separation_m() == 0.5
 
 
 def test_a_circle_trajectory_is_parsed_by_its_kind() -> None:

@@ -1,0 +1,195 @@
+"""Tests for robots.rules: leader freshness, states from the future, the minimum
+separation of a command, and the reference a leader switch starts from."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from robots.controller import formation_error, place_follower
+from robots.decision import LeaderRef, LeaderSample, Pose
+from robots.plant import step_pose
+from robots.reference import ReferenceChange, ReferenceSample, ReferenceSchedule
+from robots.rules import (
+    FUTURE_TOLERANCE_NS,
+    below_min_separation,
+    formation_coordinates,
+    leader_is_fresh,
+    reference_after_switch,
+    why_from_the_future,
+)
+
+NOW_NS = 1_700_000_000_000_000_000
+TIMEOUT_NS = 100_000_000
+
+
+@pytest.mark.parametrize(
+    ("received_age_ns", "stamp_age_ns", "fresh"),
+    [
+        (0, 0, True),
+        (TIMEOUT_NS, TIMEOUT_NS, True),
+        (TIMEOUT_NS + 1, 0, False),
+        (0, TIMEOUT_NS + 1, False),
+        (0, 10 * TIMEOUT_NS, False),
+        (10 * TIMEOUT_NS, 0, False),
+        (0, -5 * TIMEOUT_NS, True),
+    ],
+    ids=[
+        "received and stamped just now",
+        "both ages exactly the timeout",
+        "received one ns too long ago",
+        "stamped one ns too long ago",
+        "a backlog arriving now after a cut",
+        "stamped recently but received long ago",
+        "stamped ahead of this clock (skew)",
+    ],
+)
+def test_a_leader_state_is_fresh_only_if_received_and_stamped_within_the_timeout(
+    received_age_ns: int, stamp_age_ns: int, fresh: bool
+) -> None:
+    assert leader_is_fresh(NOW_NS, NOW_NS - received_age_ns, NOW_NS - stamp_age_ns,
+                           TIMEOUT_NS) is fresh
+
+
+START_NS = NOW_NS - 2_000_000_000
+"""A real-time run that started 2 s ago: the fleet's clock reads 2.0 s."""
+
+
+@pytest.mark.parametrize(
+    ("stamp_ns", "sim_time_s", "start_ns", "reason"),
+    [
+        (NOW_NS, 2.0, START_NS, None),
+        (NOW_NS + FUTURE_TOLERANCE_NS, 2.0, START_NS, None),
+        (NOW_NS + FUTURE_TOLERANCE_NS + 1, 2.0, START_NS, "stamped in the future"),
+        (NOW_NS, 3.0, START_NS, None),
+        (NOW_NS, 3.001, START_NS, "sim time 3.001 is ahead of the fleet's clock"),
+        (NOW_NS, 1_000.0, None, None),
+        (NOW_NS + 2 * FUTURE_TOLERANCE_NS, 1_000.0, None, "stamped in the future"),
+        (NOW_NS + 2 * FUTURE_TOLERANCE_NS, 1_000.0, START_NS, "stamped in the future"),
+    ],
+    ids=[
+        "now, at the fleet's time",
+        "stamped exactly the tolerated skew ahead",
+        "stamped one ns beyond the tolerated skew",
+        "sim time exactly the tolerance ahead of the fleet's clock",
+        "sim time beyond the tolerance",
+        "lockstep sim time may run far ahead",
+        "lockstep still checks the stamp",
+        "the stamp is named first when both are off",
+    ],
+)
+def test_a_leader_state_from_the_future_is_named_with_its_reason(
+    stamp_ns: int, sim_time_s: float, start_ns: int | None, reason: str | None
+) -> None:
+    assert why_from_the_future(stamp_ns, sim_time_s, NOW_NS, start_ns) == reason
+
+
+@pytest.mark.parametrize(
+    ("l_m", "min_separation_m", "below"),
+    [(None, 0.2, False), (0.19, 0.2, True), (0.2, 0.2, False), (0.21, 0.2, False),
+     (math.nan, 0.2, False)],
+    ids=["untouched l*", "below", "exactly the minimum", "above", "NaN is left to the caller"],
+)
+def test_a_command_is_below_the_minimum_separation_only_strictly_below(
+    l_m: float | None, min_separation_m: float, below: bool
+) -> None:
+    assert below_min_separation(l_m, min_separation_m) is below
+
+
+@pytest.mark.parametrize("leader_theta_rad", [0.0, math.pi / 2, -2.5, math.pi])
+def test_a_robot_straight_behind_its_leader_is_at_phi_pi_whatever_the_heading(
+    leader_theta_rad: float,
+) -> None:
+    leader: Pose = (1.0, 2.0, leader_theta_rad)
+    d = 0.04
+    # Its look-ahead point 0.3 m behind the leader, and it faces the same way.
+    behind = (1.0 - 0.3 * math.cos(leader_theta_rad) - d * math.cos(leader_theta_rad),
+              2.0 - 0.3 * math.sin(leader_theta_rad) - d * math.sin(leader_theta_rad),
+              leader_theta_rad)
+    l_m, phi_rad = formation_coordinates(behind, leader, d)
+    assert l_m == pytest.approx(0.3, abs=1e-12)
+    assert abs(phi_rad) == pytest.approx(math.pi, abs=1e-12)
+
+
+def test_formation_coordinates_invert_place_follower() -> None:
+    leader = np.array([0.5, -1.0, 0.7])
+    reference = ReferenceSample(0.45, -2.0, 0.0, 0.0)
+    pose = place_follower(leader, reference, 0.05)
+    l_m, phi_rad = formation_coordinates((pose[0], pose[1], pose[2]),
+                                         (leader[0], leader[1], leader[2]), 0.05)
+    assert (l_m, phi_rad) == pytest.approx((0.45, -2.0), abs=1e-12)
+
+
+def _leader(pose: Pose, sim_time_s: float, v_mps: float = 0.0, omega_rad_s: float = 0.0
+            ) -> LeaderSample:
+    return LeaderSample(LeaderRef("new", 7, 0), sim_time_s, pose, v_mps, omega_rad_s)
+
+
+def _pose_at(leader: Pose, l_m: float, phi_rad: float, d: float) -> Pose:
+    p = place_follower(np.array(leader), ReferenceSample(l_m, phi_rad, 0.0, 0.0), d)
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
+OLD = ReferenceSchedule.constant(0.3, math.radians(120.0))
+"""The reference a robot tracks with its old leader."""
+
+
+def test_after_a_switch_the_reference_starts_from_where_the_robot_is_to_the_new_leader() -> None:
+    new_leader: Pose = (2.0, 1.0, 0.3)
+    pose = _pose_at(new_leader, 0.5, -1.0, 0.04)
+    ref = reference_after_switch(pose, _leader(new_leader, 4.0), 0.04, OLD,
+                                 ReferenceChange(4.0, 2.0, 0.35, 1.5), 4.0)
+    start = ref.sample(4.0)
+    assert (float(start.l_m), float(start.phi_rad)) == pytest.approx((0.5, -1.0), abs=1e-12)
+    # So the switch itself is no jump: the errors against the new leader are zero.
+    e = formation_error(np.array(pose), np.array(new_leader), start, 0.04)
+    assert_allclose([e.ex_m, e.ey_m], [0.0, 0.0], atol=1e-12)
+
+
+def test_after_a_switch_the_reference_blends_to_the_targets_over_the_duration() -> None:
+    new_leader: Pose = (0.0, 0.0, 0.0)
+    pose = _pose_at(new_leader, 0.5, -1.0, 0.04)
+    ref = reference_after_switch(pose, _leader(new_leader, 4.0), 0.04, OLD,
+                                 ReferenceChange(4.0, 2.0, 0.35, 1.5), 4.0)
+    middle = ref.sample(5.0)
+    assert 0.35 < float(middle.l_m) < 0.5
+    assert float(middle.dl_mps) < 0.0
+    end = ref.sample(6.0)
+    assert (float(end.l_m), float(end.phi_rad)) == pytest.approx((0.35, 1.5), abs=1e-12)
+    assert ref.sample(60.0).dl_mps == 0.0
+
+
+def test_a_switch_without_targets_blends_to_the_values_in_force() -> None:
+    moving = ReferenceSchedule.constant(0.3, 2.0).with_change(ReferenceChange(0.0, 10.0, 0.6))
+    new_leader: Pose = (0.0, 0.0, 0.0)
+    pose = _pose_at(new_leader, 0.5, -1.0, 0.04)
+    ref = reference_after_switch(pose, _leader(new_leader, 4.0), 0.04, moving,
+                                 ReferenceChange(4.0, 2.0), 4.0)
+    in_force = moving.sample(4.0)
+    end = ref.sample(6.0)
+    assert (float(end.l_m), float(end.phi_rad)) == pytest.approx(
+        (float(in_force.l_m), float(in_force.phi_rad)), abs=1e-12)
+
+
+def test_a_late_switch_blends_from_when_it_happens_for_the_whole_duration() -> None:
+    new_leader: Pose = (0.0, 0.0, 0.0)
+    pose = _pose_at(new_leader, 0.5, -1.0, 0.04)
+    ref = reference_after_switch(pose, _leader(new_leader, 7.0), 0.04, OLD,
+                                 ReferenceChange(4.0, 2.0, 0.35), 7.0)
+    assert float(ref.sample(7.0).l_m) == pytest.approx(0.5, abs=1e-12)
+    assert 0.35 < float(ref.sample(8.0).l_m) < 0.5
+    assert float(ref.sample(9.0).l_m) == pytest.approx(0.35, abs=1e-12)
+
+
+def test_a_switch_measures_against_the_new_leader_carried_forward_to_the_switch() -> None:
+    # The leader reported its pose at 3.9 s driving 0.1 m/s; at 4.0 s it is 1 cm further.
+    reported: Pose = (0.0, 0.0, 0.0)
+    at_switch = step_pose(reported, 0.1, 0.0, 0.1)
+    pose = _pose_at(at_switch, 0.5, -1.0, 0.04)
+    ref = reference_after_switch(pose, _leader(reported, 3.9, v_mps=0.1), 0.04, OLD,
+                                 ReferenceChange(4.0, 2.0, 0.35), 4.0)
+    start = ref.sample(4.0)
+    assert (float(start.l_m), float(start.phi_rad)) == pytest.approx((0.5, -1.0), abs=1e-12)
