@@ -1,8 +1,8 @@
 """The ``formation`` command line: argument parsing and dispatch to one module per verb.
 
 Exit status: 0 success, 1 the work failed (a child died, a command was rejected),
-2 bad input (usage, scenario, log file). Errors are one line on stderr, never a
-traceback.
+2 bad input (usage, scenario, log file), 130 interrupted (``supervisor.live.policy``
+names them). Errors are one line on stderr, never a traceback.
 """
 
 from __future__ import annotations
@@ -16,12 +16,13 @@ from pathlib import Path
 
 from bus.session import DEFAULT_ENDPOINT, ShutdownBeforeOpenError
 from robots.errors import FormationError, ScenarioError
+from supervisor.live.policy import EXIT_INTERRUPTED, EXIT_OK
+from supervisor.live.shapes import SHAPES
 
 __all__ = ["main"]
 
-EXIT_OK = 0
-EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+"""A usage error, or a scenario or log file that does not read."""
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -108,7 +109,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from supervisor.live.launcher import LaunchOptions, run_fleet
 
     return run_fleet(LaunchOptions(
-        scenario_path=args.scenario, duration_s=args.duration_s, record=args.record,
+        scenario_path=args.scenario, duration_s=args.duration_s, recording_path=args.record,
         lockstep=args.lockstep, listen=args.listen, zenoh_config=args.zenoh_config,
         quiet=args.quiet, secure=args.secure,
     ))
@@ -236,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--leader", help="follow this robot instead")
     a.add_argument("--json", action="store_true", help="print the whole reply as JSON")
     a = actions.add_parser("shape", help="arrange every follower in a shape")
-    a.add_argument("shape", choices=["line", "column", "wedge", "diamond"])
+    a.add_argument("shape", choices=SHAPES)
     a.add_argument("--spacing-m", type=_any_float, required=True, help="spacing (m)")
     a.add_argument("--duration-s", type=_any_float, help="blend duration (default 5 s)")
     a.add_argument("--root", help="the fleet leader to arrange around (default: the first)")
@@ -295,7 +296,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"formation {args.verb}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     return code
 
 

@@ -38,6 +38,7 @@ PURE_PACKAGES = ("robots",)
 PURE_MODULES = (
     "bus.impairment",
     "bus.keys",
+    "supervisor.live.policy",
     "supervisor.live.shapes",
     "supervisor.live.validation",
     "supervisor.offline.analysis",

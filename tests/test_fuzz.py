@@ -56,6 +56,7 @@ from bus.session import ShutdownFlag
 from robots.errors import LogError, ScenarioError
 from robots.node.process import RobotNode
 from robots.scenario import Scenario, load_scenario, parse_scenario
+from supervisor.live.coordinator import formation_commands, requested_change
 from supervisor.live.validation import (
     MAX_DURATION_S,
     FleetView,
@@ -551,7 +552,7 @@ def _fleets(draw: st.DrawFn) -> FleetView:
             max_wheel_speed_rad_s=draw(st.floats(1.0, 500.0)),
             pose=draw(st.tuples(_coord, _coord, _angle) | st.none()),
             twist=draw(st.tuples(st.floats(-0.5, 0.5), st.floats(-2.0, 2.0)) | st.none()),
-            reference=None if leader is None else draw(
+            target=None if leader is None else draw(
                 st.tuples(st.floats(0.05, 2.0), _angle) | st.none()),
         )
     return FleetView(robots, min_separation_m=draw(st.floats(0.01, 0.5)))
@@ -588,7 +589,8 @@ def _check_plan(view: FleetView, request: SetRequest | ShapeRequest) -> None:
         return next(seqs)
 
     try:
-        commands = plan_request(view, request, 2.5, 123, next_seq)
+        commands = formation_commands(plan_request(view, requested_change(request)), 2.5, 123,
+                                      next_seq)
     except RequestRejectedError:
         assert handed_out == [], "sequence numbers handed out for a rejected request"
         return
@@ -644,14 +646,15 @@ def test_plan_request_of_pydantic_valid_requests_raises_only_rejection(
 
 
 def _plan(request: SetRequest | ShapeRequest) -> list[FormationCommand]:
-    return plan_request(_chain_view(), request, 2.5, 123, lambda _rid: 0)
+    planned = plan_request(_chain_view(), requested_change(request))
+    return formation_commands(planned, 2.5, 123, lambda _rid: 0)
 
 
 def _chain_view() -> FleetView:
     def robot(rid: str, leader: str | None, x: float) -> RobotView:
         return RobotView(robot_id=rid, leader=leader, wheel_radius_m=0.01, lookahead_m=0.04,
                          max_wheel_speed_rad_s=100.0, pose=(x, 0.0, 0.0), twist=(0.05, 0.0),
-                         reference=None if leader is None else (0.3, math.pi))
+                         target=None if leader is None else (0.3, math.pi))
     return FleetView({"lead": robot("lead", None, 0.0), "a": robot("a", "lead", -0.34),
                       "b": robot("b", "a", -0.68), "c": robot("c", "b", -1.02)},
                      min_separation_m=0.12)

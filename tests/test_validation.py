@@ -1,4 +1,8 @@
-"""Request validation: each rule, the wheel-speed estimate, all-or-nothing shapes."""
+"""Request validation: each rule, the wheel-speed estimate, all-or-nothing shapes.
+
+Most requests are written as the wire's models and go the supervisor's way: mapped to
+plain changes, planned, and the plan mapped to formation commands.
+"""
 
 from __future__ import annotations
 
@@ -7,14 +11,18 @@ from itertools import count
 
 import pytest
 
-from bus.messages import SetRequest, ShapeRequest
+from bus.messages import FormationCommand, SetRequest, ShapeRequest
+from supervisor.live.coordinator import formation_commands, requested_change
 from supervisor.live.validation import (
     WHEEL_MARGIN,
     FleetView,
+    FollowerChange,
+    PlannedChange,
     RequestRejectedError,
     RobotView,
+    ShapeChange,
     plan_request,
-    required_wheel_speed,
+    required_wheel_speed_rad_s,
 )
 
 
@@ -23,7 +31,7 @@ def _robot(rid: str, leader: str | None, x: float = 0.0, ref: tuple[float, float
     return RobotView(
         robot_id=rid, leader=leader, wheel_radius_m=0.01, lookahead_m=0.04,
         max_wheel_speed_rad_s=100.0, pose=(x, 0.0, 0.0), twist=(0.05, 0.0),
-        reference=ref if leader is not None else None,
+        target=ref if leader is not None else None,
     )
 
 
@@ -36,13 +44,15 @@ def _view() -> FleetView:
     )
 
 
-def _plan(req: SetRequest | ShapeRequest, view: FleetView | None = None) -> list:  # type: ignore[type-arg]
+def _plan(req: SetRequest | ShapeRequest, view: FleetView | None = None
+          ) -> list[FormationCommand]:
     seqs = count()
-    return plan_request(view or _view(), req, 5.0, 123, lambda _rid: next(seqs))
+    planned = plan_request(view or _view(), requested_change(req))
+    return formation_commands(planned, 5.0, 123, lambda _rid: next(seqs))
 
 
 def test_required_wheel_speed_adds_the_leader_motion_and_the_blend_peak_rates() -> None:
-    need = required_wheel_speed((0.05, 0.1), (0.3, 0.0), (0.5, math.pi / 2), 2.0, 0.01)
+    need = required_wheel_speed_rad_s((0.05, 0.1), (0.3, 0.0), (0.5, math.pi / 2), 2.0, 0.01)
     expected = (0.05 + 0.1 * 0.5 + 1.875 * 0.2 / 2.0 + 0.5 * 1.875 * (math.pi / 2) / 2.0) / 0.01
     assert need == pytest.approx(expected)
 
@@ -86,7 +96,7 @@ def test_a_wheel_rejection_suggests_a_duration_that_would_pass() -> None:
     suggested = float(str(err.value).split("at least ")[1].split(" s")[0])
     (cmd,) = _plan(SetRequest(robot="a", phi_rad=0.0, duration_s=suggested))
     assert cmd.duration_s == suggested
-    need = required_wheel_speed((0.05, 0.0), (0.3, math.pi), (0.3, 0.0), suggested, 0.01)
+    need = required_wheel_speed_rad_s((0.05, 0.0), (0.3, math.pi), (0.3, 0.0), suggested, 0.01)
     assert need <= WHEEL_MARGIN * 100.0
 
 
@@ -108,3 +118,21 @@ def test_a_shape_is_all_or_nothing() -> None:
     crowded = FleetView(view.robots, min_separation_m=0.5)
     with pytest.raises(RequestRejectedError):
         _plan(ShapeRequest(shape="diamond", spacing_m=0.45), crowded)
+
+
+def test_a_plain_follower_change_plans_plain_values_and_keeps_an_unchanged_leader() -> None:
+    planned = plan_request(_view(), FollowerChange(robot="b", duration_s=4.0, l_m=0.4,
+                                                   leader="a"))
+    assert planned == [PlannedChange(robot_id="b", duration_s=4.0, l_m=0.4, phi_rad=None,
+                                     leader=None)]
+
+
+def test_a_plain_shape_change_plans_one_change_per_follower() -> None:
+    planned = plan_request(_view(), ShapeChange(shape="column", spacing_m=0.3, duration_s=6.0))
+    assert [(p.robot_id, p.l_m, p.phi_rad) for p in planned] == [
+        ("a", 0.3, math.pi), ("b", 0.3, math.pi)]
+
+
+def test_an_unknown_shape_is_rejected_with_the_shapes_there_are() -> None:
+    with pytest.raises(RequestRejectedError, match="expected one of line, column"):
+        plan_request(_view(), ShapeChange(shape="circle", spacing_m=0.3, duration_s=6.0))

@@ -12,6 +12,8 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,6 +44,8 @@ from bus.messages import (
     RobotState,
     RobotStatus,
     ScenarioMessage,
+    SetRequest,
+    ShapeRequest,
     StartMessage,
     TickMessage,
     decode,
@@ -49,9 +53,24 @@ from bus.messages import (
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.fleet import build_fleet
 from robots.scenario import Scenario
-from supervisor.live.validation import FleetView, RequestRejectedError, RobotView, plan_request
+from supervisor.live.validation import (
+    FleetView,
+    FollowerChange,
+    PlannedChange,
+    RequestRejectedError,
+    RobotView,
+    ShapeChange,
+    plan_request,
+)
 
-__all__ = ["COMMAND_LEAD_S", "START_DELAY_S", "Supervisor", "run_supervisor"]
+__all__ = [
+    "COMMAND_LEAD_S",
+    "START_DELAY_S",
+    "Supervisor",
+    "formation_commands",
+    "requested_change",
+    "run_supervisor",
+]
 
 log = logging.getLogger("formation.supervisor")
 
@@ -60,11 +79,50 @@ COMMAND_LEAD_S = 0.5
 START_DELAY_S = 0.5
 """The common start instant is this far after the supervisor decides to start."""
 LOCKSTEP_TICK_TIMEOUT_S = 10.0
-LOCKSTEP_WINDOW = 16
-_STATE_RING = 8192
-"""Real time: states the supervisor keeps between two turns of its loop (oldest go first)."""
-"""Most lockstep ticks in flight at once (see ``Supervisor.lockstep_window``)."""
 """A lockstep tick that not every robot answers within this long fails the run."""
+LOCKSTEP_WINDOW_TICKS = 16
+"""Most lockstep ticks in flight at once (see ``Supervisor.lockstep_window``)."""
+_STATE_RING_CAPACITY = 8192
+"""Real time: states the supervisor keeps between two turns of its loop (oldest go first)."""
+
+
+def requested_change(request: SetRequest | ShapeRequest) -> FollowerChange | ShapeChange:
+    """The plain change a wire request asks for, field for field (validation's input)."""
+    if isinstance(request, SetRequest):
+        return FollowerChange(robot=request.robot, duration_s=request.duration_s,
+                              l_m=request.l_m, phi_rad=request.phi_rad, leader=request.leader)
+    return ShapeChange(shape=request.shape, spacing_m=request.spacing_m,
+                       duration_s=request.duration_s, root=request.root)
+
+
+def formation_commands(
+    planned: list[PlannedChange], start_s: float, stamp_ns: int,
+    next_seq: Callable[[str], int],
+) -> list[FormationCommand]:
+    """The commands that carry out a validated plan from sim time ``start_s``;
+    ``next_seq(robot_id)`` hands out each one's command sequence number."""
+    return [
+        FormationCommand(seq=next_seq(p.robot_id), stamp_ns=stamp_ns, robot_id=p.robot_id,
+                         start_s=start_s, duration_s=p.duration_s, l_m=p.l_m,
+                         phi_rad=p.phi_rad, leader=p.leader)
+        for p in planned
+    ]
+
+
+def _alive_role(key: str) -> str | None:
+    """The role (``robot``, ``recorder``, ``supervisor``) of a liveliness key
+    ``formation/<fleet>/alive/<role>/<name>``, or None for any other key."""
+    info = parse_key(key)
+    if info is None or info.kind != "alive" or info.name is None:
+        return None
+    return key.split("/")[-2]
+
+
+def _resume_robot(key: str) -> str | None:
+    """The robot id of a resume query's key ``formation/<fleet>/supervisor/resume/<id>``,
+    or None for any other key."""
+    prefix, _, robot_id = key.rpartition("/")
+    return robot_id if prefix.endswith("/supervisor/resume") else None
 
 
 @dataclass
@@ -89,7 +147,11 @@ class _Knowledge:
 
 
 class Supervisor:
-    """Coordinates the robots of ``scenario`` on ``session`` as fleet ``fleet``."""
+    """Coordinates the robots of ``scenario`` on ``session`` as fleet ``fleet``.
+
+    A context manager: its liveliness token, subscribers and queryables are undeclared
+    on leaving the ``with`` block (the session itself is the caller's).
+    """
 
     def __init__(
         self,
@@ -111,87 +173,93 @@ class Supervisor:
         self.ticks = max(1, math.floor(self.duration_s * scenario.control_rate_hz + 1e-9))
         self.robot_ids = [r.id for r in scenario.robots]
         self.wait_for_recorder = wait_for_recorder
-        self.view = _Knowledge()
+        self.known = _Knowledge()
         self.specs = build_fleet(scenario)
         for r in scenario.robots:
-            self.view.leaders[r.id] = r.leader
+            self.known.leaders[r.id] = r.leader
             if r.leader is not None:
-                self.view.targets[r.id] = (r.l_m, math.radians(r.phi_deg))
-        self.start: StartMessage | None = None
-        self._tick = 0
+                self.known.targets[r.id] = (r.l_m, math.radians(r.phi_deg))
+        self.start_message: StartMessage | None = None
+        self._lockstep_tick = 0
         self._reply_seq = 0
         self._status_seq = 0
         self._command_seq: dict[str, int] = {}
         self._pending = sorted(
             scenario.commands, key=lambda c: max(0.0, c.at_s - COMMAND_LEAD_S)
         )
-        self._handles: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
-            session.liveliness().declare_subscriber(
-                alive_pattern(fleet), self._on_alive, history=True
-            ),
-            session.declare_queryable(start_key(fleet), self._on_start_query),
-            session.declare_queryable(request_key(fleet), self._on_request),
-            session.declare_queryable(status_key(fleet), self._on_status),
-            session.declare_queryable(resume_pattern(fleet), self._on_resume),
-        ]
-        # States arrive through a callback until a real-time run starts; then the loop,
-        # which wakes every 10 ms anyway, takes them from a ring channel in batches, which
-        # spares a thread wake-up per state (lockstep keeps the callback: it is the clock).
-        self._states: zenoh.Subscriber[None] | None = session.declare_subscriber(
-            state_pattern(fleet), self._on_state)
         self._state_ring: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
-        self._token = session.liveliness().declare_token(
-            alive_key(fleet, "supervisor", "supervisor")
-        )
+        with ExitStack() as stack:
+            stack.enter_context(session.liveliness().declare_subscriber(
+                alive_pattern(fleet), self._on_alive, history=True))
+            stack.enter_context(session.declare_queryable(start_key(fleet), self._on_start_query))
+            stack.enter_context(session.declare_queryable(request_key(fleet), self._on_request))
+            stack.enter_context(session.declare_queryable(status_key(fleet), self._on_status))
+            stack.enter_context(session.declare_queryable(resume_pattern(fleet), self._on_resume))
+            # States arrive through a callback until a real-time run starts; then the loop,
+            # which wakes every 10 ms anyway, takes them from a ring channel in batches,
+            # which spares a thread wake-up per state (lockstep keeps the callback: it is
+            # the clock). The callback subscription has a stack of its own to end it early.
+            self._state_callback = stack.enter_context(ExitStack())
+            self._state_callback.enter_context(
+                session.declare_subscriber(state_pattern(fleet), self._on_state))
+            stack.enter_context(session.liveliness().declare_token(
+                alive_key(fleet, "supervisor", "supervisor")))
+            self._declarations = stack.pop_all()
+
+    def __enter__(self) -> Supervisor:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._declarations.close()
 
     # -- callbacks -----------------------------------------------------------------------------
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         info = parse_key(str(sample.key_expr))
-        if info is None or info.name is None:
+        role = _alive_role(str(sample.key_expr))
+        if info is None or info.name is None or role is None:
             return
-        role = str(sample.key_expr).split("/")[-2]
-        with self.view.changed:
-            members = self.view.alive.setdefault(role, set())
+        with self.known.changed:
+            members = self.known.alive.setdefault(role, set())
             if sample.kind == zenoh.SampleKind.PUT:
-                if role == "robot" and info.name in self.view.latest and info.name not in members:
+                if role == "robot" and info.name in self.known.latest and info.name not in members:
                     log.info("%s %s is back", role, info.name)
                 members.add(info.name)
             else:
                 members.discard(info.name)
                 log.warning("%s %s is gone", role, info.name)
-            self.view.changed.notify_all()
+            self.known.changed.notify_all()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
             state = decode(RobotState, sample.payload.to_bytes())
         except MessageError as exc:
-            with self.view.changed:
-                self.view.rejected += 1
-                count = self.view.rejected
+            with self.known.changed:
+                self.known.rejected += 1
+                count = self.known.rejected
             if count <= 10 or count % 1000 == 0:
                 log.warning("ignored a state that does not validate (%d so far): %s", count, exc)
             return
         info = parse_key(str(sample.key_expr))
         if info is None or info.name != state.robot_id or state.robot_id not in self.specs:
-            with self.view.changed:
-                self.view.rejected += 1
+            with self.known.changed:
+                self.known.rejected += 1
             return
-        with self.view.changed:
-            previous = self.view.last_seq.get(state.robot_id, -1)
-            self.view.last_seq[state.robot_id] = state.seq
-            self.view.last_time_s[state.robot_id] = state.sim_time_s
-            self.view.latest[state.robot_id] = state
-            self.view.received_ns[state.robot_id] = time.time_ns()
+        with self.known.changed:
+            previous = self.known.last_seq.get(state.robot_id, -1)
+            self.known.last_seq[state.robot_id] = state.seq
+            self.known.last_time_s[state.robot_id] = state.sim_time_s
+            self.known.latest[state.robot_id] = state
+            self.known.received_ns[state.robot_id] = time.time_ns()
             if self.lockstep and state.seq > previous:
                 # In lockstep a state's seq is its tick: count the robots done with it,
                 # and wake the clock only when the last one is.
-                count = self.view.answered.get(state.seq, 0) + 1
-                self.view.answered[state.seq] = count
+                count = self.known.answered.get(state.seq, 0) + 1
+                self.known.answered[state.seq] = count
                 if count >= len(self.robot_ids):
-                    self.view.changed.notify_all()
+                    self.known.changed.notify_all()
             else:
-                self.view.changed.notify_all()
+                self.known.changed.notify_all()
 
     def _put(self, key: str, payload: bytes) -> None:
         """Everything the supervisor says matters and is rare (or, in lockstep, is the
@@ -199,31 +267,31 @@ class Supervisor:
         self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _on_start_query(self, query: zenoh.Query) -> None:
-        if self.start is not None:
-            query.reply(start_key(self.fleet), self.start.model_dump_json().encode())
+        if self.start_message is not None:
+            query.reply(start_key(self.fleet), self.start_message.model_dump_json().encode())
 
     def sim_time_s(self) -> float:
         """The fleet's sim time now: the wall time since the start, or the lockstep tick."""
-        if self.start is None:
+        if self.start_message is None:
             return 0.0
         if self.lockstep:
-            return self._tick / self.scenario.control_rate_hz
-        return max(0.0, (time.time_ns() - self.start.start_ns) / 1e9)
+            return self._lockstep_tick / self.scenario.control_rate_hz
+        return max(0.0, (time.time_ns() - self.start_message.start_ns) / 1e9)
 
     def _fleet_view(self) -> FleetView:
         robots = {}
         for rid, spec in self.specs.items():
-            state = self.view.latest.get(rid)
+            state = self.known.latest.get(rid)
             robots[rid] = RobotView(
                 robot_id=rid,
-                leader=self.view.leaders[rid],
+                leader=self.known.leaders[rid],
                 wheel_radius_m=spec.geometry.wheel_radius_m,
                 lookahead_m=spec.lookahead_m,
                 max_wheel_speed_rad_s=spec.geometry.max_wheel_speed_rad_s,
                 pose=None if state is None else (state.pose.x_m, state.pose.y_m,
                                                  state.pose.theta_rad),
                 twist=None if state is None else (state.twist.v_mps, state.twist.omega_rad_s),
-                reference=self.view.targets.get(rid),
+                target=self.known.targets.get(rid),
             )
         return FleetView(robots, self.scenario.min_separation())
 
@@ -234,14 +302,14 @@ class Supervisor:
 
     def _send(self, commands: list[FormationCommand]) -> None:
         """Publish accepted commands and remember them (for status, resume and validation);
-        the caller holds the view's lock."""
+        the caller holds ``known.changed``'s lock."""
         for cmd in commands:
             self._put(command_key(self.fleet, cmd.robot_id), cmd.model_dump_json().encode())
-            self.view.history.setdefault(cmd.robot_id, []).append(cmd)
+            self.known.history.setdefault(cmd.robot_id, []).append(cmd)
             if cmd.leader is not None:
-                self.view.leaders[cmd.robot_id] = cmd.leader
-            old = self.view.targets.get(cmd.robot_id, (0.0, 0.0))
-            self.view.targets[cmd.robot_id] = (
+                self.known.leaders[cmd.robot_id] = cmd.leader
+            old = self.known.targets.get(cmd.robot_id, (0.0, 0.0))
+            self.known.targets[cmd.robot_id] = (
                 cmd.l_m if cmd.l_m is not None else old[0],
                 cmd.phi_rad if cmd.phi_rad is not None else old[1],
             )
@@ -250,7 +318,7 @@ class Supervisor:
     def _on_request(self, query: zenoh.Query) -> None:
         raw = b"" if query.payload is None else query.payload.to_bytes()
         now_ns = time.time_ns()
-        with self.view.changed:
+        with self.known.changed:
             self._reply_seq += 1
             try:
                 envelope = decode(RequestEnvelope, raw)
@@ -272,61 +340,61 @@ class Supervisor:
         rate = self.scenario.control_rate_hz
         start_s = math.ceil((self.sim_time_s() + COMMAND_LEAD_S) * rate - 1e-9) / rate
         try:
-            commands = plan_request(self._fleet_view(), envelope.request, start_s, now_ns,
-                                    self._next_command_seq)
+            planned = plan_request(self._fleet_view(), requested_change(envelope.request))
         except RequestRejectedError as exc:
             return CommandReply(seq=self._reply_seq, stamp_ns=now_ns, accepted=False,
                                 reason=str(exc), request=envelope.request)
+        commands = formation_commands(planned, start_s, now_ns, self._next_command_seq)
         self._send(commands)
         return CommandReply(seq=self._reply_seq, stamp_ns=now_ns, accepted=True,
                             start_s=start_s, request=envelope.request, commands=commands)
 
     def status(self) -> FleetStatus:
         now = time.time_ns()
-        with self.view.changed:
-            alive = self.view.alive.get("robot", set())
+        with self.known.changed:
+            alive = self.known.alive.get("robot", set())
             robots = []
             for rid in self.robot_ids:
-                st = self.view.latest.get(rid)
+                st = self.known.latest.get(rid)
                 err = None if st is None or st.error is None else math.hypot(st.error.ex_m,
                                                                             st.error.ey_m)
                 robots.append(RobotStatus(
                     robot_id=rid, alive=rid in alive,
                     mode=None if st is None else st.mode,
-                    leader=self.view.leaders[rid],
+                    leader=self.known.leaders[rid],
                     sim_time_s=None if st is None else st.sim_time_s,
                     reference=None if st is None else st.reference,
                     position_error_m=err,
                     rejected_messages=0 if st is None else st.rejected_messages,
-                    age_s=None if st is None else (now - self.view.received_ns[rid]) / 1e9,
+                    age_s=None if st is None else (now - self.known.received_ns[rid]) / 1e9,
                 ))
             self._status_seq += 1
             return FleetStatus(seq=self._status_seq, stamp_ns=now, fleet=self.fleet,
-                               started=self.start is not None, lockstep=self.lockstep,
+                               started=self.start_message is not None, lockstep=self.lockstep,
                                sim_time_s=self.sim_time_s(), robots=robots,
-                               supervisor_rejected=self.view.rejected)
+                               supervisor_rejected=self.known.rejected)
 
     def _on_status(self, query: zenoh.Query) -> None:
         query.reply(status_key(self.fleet), self.status().model_dump_json().encode())
 
     def _on_resume(self, query: zenoh.Query) -> None:
-        robot_id = str(query.key_expr).rsplit("/", 1)[-1]
-        if robot_id not in self.specs:
+        robot_id = _resume_robot(str(query.key_expr))
+        if robot_id is None or robot_id not in self.specs:
             return
-        with self.view.changed:
+        with self.known.changed:
             info = ResumeInfo(
-                seq=0, stamp_ns=time.time_ns(), last_state=self.view.latest.get(robot_id),
-                commands=list(self.view.history.get(robot_id, [])),
-                leader=self.view.leaders[robot_id],
+                seq=0, stamp_ns=time.time_ns(), last_state=self.known.latest.get(robot_id),
+                commands=list(self.known.history.get(robot_id, [])),
+                leader=self.known.leaders[robot_id],
             )
         query.reply(str(query.key_expr), info.model_dump_json().encode())
 
     # -- the run ---------------------------------------------------------------------------------
 
     def _missing(self) -> list[str]:
-        robots = self.view.alive.get("robot", set())
+        robots = self.known.alive.get("robot", set())
         missing = [r for r in self.robot_ids if r not in robots]
-        if self.wait_for_recorder and not self.view.alive.get("recorder"):
+        if self.wait_for_recorder and not self.known.alive.get("recorder"):
             missing.append("(recorder)")
         return missing
 
@@ -334,18 +402,18 @@ class Supervisor:
         """Wait until every robot (and the recorder, if asked) is alive; returns who is
         still missing when ``timeout_s`` runs out or shutdown is requested."""
         deadline = time.monotonic() + timeout_s
-        with self.view.changed:
+        with self.known.changed:
             while (missing := self._missing()) and time.monotonic() < deadline:
                 if self.shutdown.requested:
                     break
-                self.view.changed.wait(0.05)
+                self.known.changed.wait(0.05)
         return missing
 
     def _send_due_commands(self, t_s: float) -> None:
         """Send the scenario's scheduled changes that are due ``COMMAND_LEAD_S`` ahead."""
         while self._pending and max(0.0, self._pending[0].at_s - COMMAND_LEAD_S) <= t_s:
             c = self._pending.pop(0)
-            with self.view.changed:
+            with self.known.changed:
                 cmd = FormationCommand(
                     seq=self._next_command_seq(c.robot), stamp_ns=time.time_ns(),
                     robot_id=c.robot, start_s=c.at_s, duration_s=c.duration_s, l_m=c.l_m,
@@ -362,19 +430,17 @@ class Supervisor:
         )
         now = time.time_ns()
         delay = 0 if self.lockstep else round(START_DELAY_S * 1e9)
-        self.start = StartMessage(seq=0, stamp_ns=now, start_ns=now + delay,
-                                  lockstep=self.lockstep, duration_s=self.duration_s)
-        self._put(start_key(self.fleet), self.start.model_dump_json().encode())
-        return self.start
+        self.start_message = StartMessage(seq=0, stamp_ns=now, start_ns=now + delay,
+                                          lockstep=self.lockstep, duration_s=self.duration_s)
+        self._put(start_key(self.fleet), self.start_message.model_dump_json().encode())
+        return self.start_message
 
     def _pull_states(self) -> None:
         """From now on, take states from a ring channel (declared before the callback
         subscription goes, so none is missed)."""
-        self._state_ring = self.session.declare_subscriber(
-            state_pattern(self.fleet), zenoh.handlers.RingChannel(_STATE_RING))
-        if self._states is not None:
-            self._states.undeclare()
-            self._states = None
+        self._state_ring = self._declarations.enter_context(self.session.declare_subscriber(
+            state_pattern(self.fleet), zenoh.handlers.RingChannel(_STATE_RING_CAPACITY)))
+        self._state_callback.close()
 
     def _drain_states(self) -> None:
         if self._state_ring is not None:
@@ -382,19 +448,19 @@ class Supervisor:
                 self._on_state(sample)
 
     def run_realtime(self) -> int:
-        assert self.start is not None
+        assert self.start_message is not None
         final_s = self.ticks / self.scenario.control_rate_hz
         deadline = time.monotonic() + START_DELAY_S + self.duration_s + 5.0
         self._pull_states()
         while not self.shutdown.requested:
             self._drain_states()
-            t_s = (time.time_ns() - self.start.start_ns) / 1e9
+            t_s = (time.time_ns() - self.start_message.start_ns) / 1e9
             self._send_due_commands(t_s)
-            with self.view.changed:
-                alive = self.view.alive.get("robot", set())
+            with self.known.changed:
+                alive = self.known.alive.get("robot", set())
                 # A robot that died counts as done (the launcher decides whether that
                 # stops the run); once alive again it has to reach the end like the rest.
-                done = all(self.view.last_time_s.get(r, -1.0) >= final_s - 1e-9
+                done = all(self.known.last_time_s.get(r, -1.0) >= final_s - 1e-9
                            or (r not in alive and t_s > final_s) for r in self.robot_ids)
                 gone = not alive
             if done:
@@ -413,7 +479,8 @@ class Supervisor:
         each from its leader's state of the same tick, so the result is the same; the
         window only hides the round trips. It stays below the command lead, so a change
         sent on time still reaches every robot before its start tick."""
-        return max(1, min(LOCKSTEP_WINDOW, int(COMMAND_LEAD_S * self.scenario.control_rate_hz) - 1))
+        lead_ticks = int(COMMAND_LEAD_S * self.scenario.control_rate_hz)
+        return max(1, min(LOCKSTEP_WINDOW_TICKS, lead_ticks - 1))
 
     def run_lockstep(self) -> int:
         tick_s = 1.0 / self.scenario.control_rate_hz
@@ -423,36 +490,27 @@ class Supervisor:
             done = k - window  # every robot must have answered this tick before we go on
             if done >= 0:
                 deadline = time.monotonic() + LOCKSTEP_TICK_TIMEOUT_S
-                with self.view.changed:
-                    while self.view.answered.get(done, 0) < everyone:
+                with self.known.changed:
+                    while self.known.answered.get(done, 0) < everyone:
                         if self.shutdown.requested:
                             return 0
                         if time.monotonic() > deadline:
                             late = [r for r in self.robot_ids
-                                    if self.view.last_seq.get(r, -1) < done]
+                                    if self.known.last_seq.get(r, -1) < done]
                             log.error("lockstep tick %d: no state from %s", done,
                                       ", ".join(late))
                             return 1
-                        self.view.changed.wait(0.05)
-                    self.view.answered.pop(done, None)
+                        self.known.changed.wait(0.05)
+                    self.known.answered.pop(done, None)
             if k > self.ticks:
                 continue
-            self._tick = k
+            self._lockstep_tick = k
             self._send_due_commands(k * tick_s)
             self._put(
                 tick_key(self.fleet),
                 TickMessage(seq=k, stamp_ns=time.time_ns(), tick=k).model_dump_json().encode(),
             )
         return 0
-
-    def close(self) -> None:
-        self._token.undeclare()
-        if self._states is not None:
-            self._states.undeclare()
-        if self._state_ring is not None:
-            self._state_ring.undeclare()
-        for handle in self._handles:
-            handle.undeclare()  # type: ignore[no-untyped-call]
 
 
 def run_supervisor(
@@ -468,20 +526,20 @@ def run_supervisor(
 ) -> int:
     """Wait for the fleet, start it, run it to the end; returns an exit code."""
     shutdown = ShutdownFlag()
-    with open_session(client_config(connect, extra_config=zenoh_config), shutdown,
-                      settle_on=settle_key(fleet)) as session:
-        sup = Supervisor(scenario, session, fleet, shutdown, lockstep=lockstep,
-                         duration_s=duration_s, wait_for_recorder=wait_for_recorder)
-        try:
-            missing = sup.wait_for_fleet(startup_timeout_s)
-            if shutdown.requested:
-                return 0
-            if missing:
-                log.error("not alive after %.0f s: %s", startup_timeout_s, ", ".join(missing))
-                return 1
-            start = sup.begin()
-            log.info("fleet %s started (%s), start instant %d", fleet,
-                     "lockstep" if lockstep else "real time", start.start_ns)
-            return sup.run_lockstep() if lockstep else sup.run_realtime()
-        finally:
-            sup.close()
+    with ExitStack() as stack:
+        session = stack.enter_context(open_session(
+            client_config(connect, extra_config=zenoh_config), shutdown,
+            settle_on=settle_key(fleet)))
+        sup = stack.enter_context(Supervisor(
+            scenario, session, fleet, shutdown, lockstep=lockstep, duration_s=duration_s,
+            wait_for_recorder=wait_for_recorder))
+        missing = sup.wait_for_fleet(startup_timeout_s)
+        if shutdown.requested:
+            return 0
+        if missing:
+            log.error("not alive after %.0f s: %s", startup_timeout_s, ", ".join(missing))
+            return 1
+        start = sup.begin()
+        log.info("fleet %s started (%s), start instant %d", fleet,
+                 "lockstep" if lockstep else "real time", start.start_ns)
+        return sup.run_lockstep() if lockstep else sup.run_realtime()

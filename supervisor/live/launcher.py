@@ -3,7 +3,8 @@
 Starts the router, the recorder, one process per robot and the supervisor, each its own
 OS process with its output in a log file beside the recording; shows a live progress
 line; stops them all in an order that loses nothing (robots and supervisor, then the
-recorder finishes its file, then the router); prints a summary.
+recorder finishes its file, then the router); prints a summary. What to do when a
+process ends is ``supervisor.live.policy``'s to decide.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TextIO
@@ -36,6 +38,16 @@ from bus.session import (
 )
 from robots.errors import FormationError
 from robots.scenario import Scenario, load_scenario
+from supervisor.live.policy import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    Action,
+    EndedChild,
+    RestartRule,
+    Role,
+    decide,
+    run_exit_code,
+)
 
 __all__ = ["LaunchError", "LaunchOptions", "run_fleet"]
 
@@ -49,6 +61,14 @@ STATUS_TIMEOUT_S = 0.25
 """How long a question for the progress line stays open (the supervisor answers in
 milliseconds); the launcher never waits for the answer."""
 
+POLL_S = 0.05
+"""How often the launcher looks at its children (and at SIGINT/SIGTERM)."""
+
+PROGRESS_PERIOD_TTY_S = 0.2
+PROGRESS_PERIOD_S = 2.0
+"""How often the progress line is asked for: on a terminal (redrawn in place), or else
+(one line each time, for a log)."""
+
 
 class LaunchError(FormationError, RuntimeError):
     """The fleet could not be launched (a port in use, a bad endpoint)."""
@@ -58,7 +78,7 @@ class LaunchError(FormationError, RuntimeError):
 class LaunchOptions:
     scenario_path: Path | None = None
     duration_s: float | None = None
-    record: Path | None = None
+    recording_path: Path | None = None
     lockstep: bool = False
     listen: str = "tcp/127.0.0.1:7447"
     zenoh_config: Path | None = None
@@ -67,10 +87,36 @@ class LaunchOptions:
     out: TextIO = field(default_factory=lambda: sys.stdout)
 
 
+@dataclass(frozen=True)
+class _Run:
+    """What one run was resolved to from its options: scenario, duration, recording, and
+    the zenoh config file of each process (by process name: ``router``, ``recorder``,
+    ``supervisor``, ``launcher``, ``operator``, ``robot-<id>``; none without ``--secure``)."""
+
+    scenario: Scenario
+    duration_s: float
+    recording_path: Path
+    secure_configs: dict[str, Path]
+
+    def zenoh_config(self, process: str, default: Path | None) -> Path | None:
+        return self.secure_configs.get(process, default)
+
+
+@dataclass(frozen=True)
+class _Command:
+    """One child to start: its role, its name (the robot id, else the role), the name
+    of its zenoh config (``robot-<id>`` for a robot) and its ``formation`` arguments."""
+
+    role: Role
+    name: str
+    process: str
+    args: list[str]
+
+
 @dataclass
 class _Child:
     name: str
-    role: str
+    role: Role
     process: subprocess.Popen[bytes]
     log_path: Path
     log_file: IO[bytes]
@@ -78,13 +124,18 @@ class _Child:
     reported: bool = False
     restarts: int = 0
 
-    def tail(self, lines: int = 12) -> list[str]:
+    def tail(self, max_lines: int = 12) -> list[str]:
         self.log_file.flush()
         try:
             with self.log_path.open("r", encoding="utf-8", errors="replace") as f:
-                return [line.rstrip("\n") for line in deque(f, maxlen=lines)]
+                return [line.rstrip("\n") for line in deque(f, maxlen=max_lines)]
         except OSError:
             return []
+
+    def ended(self) -> EndedChild | None:
+        """How the child ended, once it has; None while it runs."""
+        code = self.process.poll()
+        return None if code is None else EndedChild(self.role, code, self.restarts)
 
 
 def _die_with_parent() -> None:
@@ -118,28 +169,42 @@ class _Watch:
     """The launcher's own view of the fleet, from a zenoh client session: who is alive
     (liveliness) and, for the progress line, the supervisor's status, asked for once a
     line. Subscribing to every state instead cost it about 0.05 s of CPU per second with
-    25 robots, taken from the robots on a small machine."""
+    25 robots, taken from the robots on a small machine.
+
+    A context manager: its subscriber is undeclared on leaving the ``with`` block.
+    """
 
     def __init__(self, session: zenoh.Session, fleet: str, *, progress: bool) -> None:
-        self.alive: set[str] = set()
-        self.sim_time_s = 0.0
-        self.errors_m: dict[str, float] = {}
-        self.lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._sim_time_s = 0.0
+        self._errors_m: dict[str, float] = {}
+        self._lock = threading.Lock()
         self._session = session
         self._status_key = status_key(fleet) if progress else None
         self._fresh = False
-        self._handles = [
-            session.liveliness().declare_subscriber(alive_pattern(fleet), self._on_alive,
-                                                    history=True),
-        ]
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(session.liveliness().declare_subscriber(
+                alive_pattern(fleet), self._on_alive, history=True))
+            self._declarations = stack.pop_all()
+
+    def __enter__(self) -> _Watch:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._declarations.close()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        with self.lock:
+        with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
-                self.alive.add(key)
+                self._alive.add(key)
             else:
-                self.alive.discard(key)
+                self._alive.discard(key)
+
+    def alive_count(self) -> int:
+        """How many liveliness tokens of the fleet are up (robots, recorder, supervisor)."""
+        with self._lock:
+            return len(self._alive)
 
     def ask_status(self) -> None:
         """Ask the supervisor for its status without waiting: the answer comes in on a
@@ -155,45 +220,54 @@ class _Watch:
         except MessageError:
             return
         times = [r.sim_time_s for r in status.robots if r.sim_time_s is not None]
-        with self.lock:
-            self.sim_time_s = max([self.sim_time_s, *times])
-            self.errors_m.update({r.robot_id: r.position_error_m for r in status.robots
-                                  if r.position_error_m is not None})
+        with self._lock:
+            self._sim_time_s = max([self._sim_time_s, *times])
+            self._errors_m.update({r.robot_id: r.position_error_m for r in status.robots
+                                   if r.position_error_m is not None})
             self._fresh = True
 
     def line(self, duration_s: float) -> str | None:
         """The progress line from a status that came in since the last one, else None
         (the supervisor not up yet, busy, or done: no stale line is repeated)."""
-        with self.lock:
+        with self._lock:
             if not self._fresh:
                 return None
             self._fresh = False
-            errors = sorted(self.errors_m.items(), key=lambda kv: -kv[1])
-            t = self.sim_time_s
+            errors = sorted(self._errors_m.items(), key=lambda kv: -kv[1])
+            t = self._sim_time_s
         shown = "  ".join(f"{rid} {1000 * e:.2f} mm" for rid, e in errors[:4])
         more = f"  (+{len(errors) - 4} more)" if len(errors) > 4 else ""
         return f"t = {t:6.2f}/{duration_s:.2f} s  {shown}{more}"
 
-    def close(self) -> None:
-        for h in self._handles:
-            h.undeclare()
-
 
 class _Fleet:
-    """The child processes of one run."""
+    """The child processes of one run, each with its log file beside the recording.
 
-    def __init__(self, record: Path, opts: LaunchOptions) -> None:
-        self.record = record
-        self.opts = opts
+    A context manager: on leaving the ``with`` block every child still running is
+    stopped (``stop_all``) and every log file closed, whatever ended the block.
+    """
+
+    def __init__(self, recording_path: Path) -> None:
+        self.recording_path = recording_path
         self.children: list[_Child] = []
+        self._log_files = contextlib.ExitStack()
 
-    def spawn(self, name: str, role: str, args: list[str], zenoh_config: Path | None) -> _Child:
-        log_path = self.record.with_name(f"{self.record.stem}.{name}.log")
-        log_file = log_path.open("wb")
-        cmd = [sys.executable, "-u", "-m", "supervisor.cli", *args]
+    def __enter__(self) -> _Fleet:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        with self._log_files:
+            self.stop_all()
+
+    def spawn(self, command: _Command, zenoh_config: Path | None) -> _Child:
+        path = self.recording_path
+        log_path = path.with_name(f"{path.stem}.{command.name}.log")
+        log_file = self._log_files.enter_context(log_path.open("wb"))
+        cmd = [sys.executable, "-u", "-m", "supervisor.cli", *command.args]
         if zenoh_config is not None:
             cmd += ["--zenoh-config", str(zenoh_config)]
-        child = _Child(name, role, self._popen(cmd, log_file), log_path, log_file, cmd)
+        child = _Child(command.name, command.role, self._popen(cmd, log_file), log_path,
+                       log_file, cmd)
         self.children.append(child)
         return child
 
@@ -212,7 +286,7 @@ class _Fleet:
         child.restarts += 1
         child.reported = False
 
-    def by_role(self, *roles: str) -> list[_Child]:
+    def by_role(self, *roles: Role) -> list[_Child]:
         return [c for c in self.children if c.role in roles]
 
     def stop(self, children: list[_Child], sig: signal.Signals) -> None:
@@ -235,8 +309,6 @@ class _Fleet:
         self.stop(self.by_role("robot", "supervisor"), signal.SIGTERM)
         self.stop(self.by_role("recorder"), signal.SIGINT)
         self.stop(self.by_role("router"), signal.SIGTERM)
-        for c in self.children:
-            c.log_file.close()
 
 
 def _report_death(child: _Child, out: TextIO) -> None:
@@ -249,7 +321,9 @@ def _report_death(child: _Child, out: TextIO) -> None:
         print(f"  | {line}", file=out)
 
 
-def _command_lines(opts: LaunchOptions, scenario: Scenario, record: Path) -> dict[str, list[str]]:
+def _commands(opts: LaunchOptions, scenario: Scenario, recording_path: Path) -> list[_Command]:
+    """Every child of the run, in the order they start: router, recorder, supervisor,
+    then the robots."""
     scen = [str(opts.scenario_path)] if opts.scenario_path is not None else []
     connect = ["--connect", opts.listen]
     sup = ["supervisor", *scen, *connect, "--wait-for-recorder"]
@@ -257,136 +331,180 @@ def _command_lines(opts: LaunchOptions, scenario: Scenario, record: Path) -> dic
         sup.append("--lockstep")
     if opts.duration_s is not None:
         sup += ["--duration-s", repr(opts.duration_s)]
-    lines = {
-        "router": ["router", "--listen", opts.listen],
-        "recorder": ["record", str(record), "--fleet", scenario.name, *connect],
-        "supervisor": sup,
-    }
+    commands = [
+        _Command("router", "router", "router", ["router", "--listen", opts.listen]),
+        _Command("recorder", "recorder", "recorder",
+                 ["record", str(recording_path), "--fleet", scenario.name, *connect]),
+        _Command("supervisor", "supervisor", "supervisor", sup),
+    ]
     for r in scenario.robots:
-        lines[f"robot-{r.id}"] = ["robot", *scen, "--id", r.id, *connect]
-    return lines
+        commands.append(_Command("robot", r.id, f"robot-{r.id}",
+                                 ["robot", *scen, "--id", r.id, *connect]))
+    return commands
 
 
-def run_fleet(opts: LaunchOptions) -> int:
-    """Launch, run and stop a whole fleet; returns the exit code of ``formation run``."""
-    out = opts.out
+def _resolve(opts: LaunchOptions) -> _Run:
+    """The run ``opts`` ask for; writes the ``--secure`` config files, if asked."""
     scenario = load_scenario(opts.scenario_path)
     _check_listen(opts.listen)
     duration_s = opts.duration_s if opts.duration_s is not None else scenario.duration_s
-    record = opts.record if opts.record is not None else default_log_path(scenario.name)
-    record.parent.mkdir(parents=True, exist_ok=True)
-    shutdown = ShutdownFlag()
-    fleet = _Fleet(record, opts)
-    lines = _command_lines(opts, scenario, record)
+    recording_path = (opts.recording_path if opts.recording_path is not None
+                      else default_log_path(scenario.name))
+    recording_path.parent.mkdir(parents=True, exist_ok=True)
     configs: dict[str, Path] = {}
-    secure = opts.secure or scenario.secure
-    if secure:
+    if opts.secure or scenario.secure:
         if opts.zenoh_config is not None:
             raise LaunchError("--secure and --zenoh-config together: put the ids and access "
                               "control in your own config files instead (see README)")
         ids = FleetIdentities.generate([r.id for r in scenario.robots])
-        configs = write_secure_configs(record.with_name(f"{record.stem}.secure"),
-                                       scenario.name, ids)
-    t0 = time.monotonic()
-    for name, args in lines.items():
-        role = name.split("-", 1)[0]
-        config = configs.get(name, opts.zenoh_config)
-        fleet.spawn(name.removeprefix("robot-"), role, args, config)
-    print(f"fleet {scenario.name!r}: {len(scenario.robots)} robots, "
-          f"{'lockstep' if opts.lockstep else 'real time'}, {duration_s:g} s, router "
-          f"{opts.listen}; logs beside {record}", file=out)
-    if secure:
+        configs = write_secure_configs(
+            recording_path.with_name(f"{recording_path.stem}.secure"), scenario.name, ids)
+    return _Run(scenario, duration_s, recording_path, configs)
+
+
+def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
+    """Start every child and say what was started."""
+    for command in _commands(opts, run.scenario, run.recording_path):
+        fleet.spawn(command, run.zenoh_config(command.process, opts.zenoh_config))
+    print(f"fleet {run.scenario.name!r}: {len(run.scenario.robots)} robots, "
+          f"{'lockstep' if opts.lockstep else 'real time'}, {run.duration_s:g} s, router "
+          f"{opts.listen}; logs beside {run.recording_path}", file=opts.out)
+    if run.secure_configs:
         print(f"secure: the router admits only this run's processes; operator commands need "
-              f"--zenoh-config {configs['operator']}", file=out)
-    status = 0
-    interrupted = False
-    tty = out.isatty() and not opts.quiet
+              f"--zenoh-config {run.secure_configs['operator']}", file=opts.out)
+
+
+def _router_gone(router: _Child, listen: str, t0: float) -> Callable[[], str | None]:
+    """Why waiting for the router is pointless (it exited, or too long passed), or None."""
+
+    def why() -> str | None:
+        if router.process.poll() is not None:
+            return "the router exited"
+        if time.monotonic() - t0 > ROUTER_TIMEOUT_S:
+            return f"no answer from the router at {listen} after {ROUTER_TIMEOUT_S:g} s"
+        return None
+
+    return why
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    """How the run ended: its exit code, and whether it got far enough (the router
+    reached) for a recording worth a summary."""
+
+    exit_code: int
+    summarise: bool = True
+
+
+def _look_at_children(fleet: _Fleet, scenario: Scenario, out: TextIO) -> int | None:
+    """Apply the policy to every child that ended since the last look; the run's exit
+    code once it must end, else None."""
+    decisions = []
+    for child in fleet.children:
+        if child.reported or (ended := child.ended()) is None:
+            continue
+        rule = None
+        if child.role == "robot":
+            robot = scenario.robot_by_id(child.name)
+            rule = RestartRule(robot.restart, robot.max_restarts)
+        decision = decide(ended, rule, scenario.on_failure)
+        if decision.report:
+            _report_death(child, out)
+        if decision.action is Action.RESTART and rule is not None:
+            print(f"restarting robot {child.name!r} "
+                  f"({child.restarts + 1} of {rule.max_restarts})", file=out)
+            fleet.restart(child)
+        decisions.append(decision)
+    return run_exit_code(decisions)
+
+
+@dataclass
+class _Progress:
+    """The live progress line: redrawn in place on a terminal, one line each time else."""
+
+    out: TextIO
+    tty: bool
+    quiet: bool
+    duration_s: float
+    asked_at: float = 0.0
+
+    def update(self, watch: _Watch) -> None:
+        now = time.monotonic()
+        period = PROGRESS_PERIOD_TTY_S if self.tty else PROGRESS_PERIOD_S
+        if not self.quiet and now - self.asked_at >= period:
+            self.asked_at = now
+            watch.ask_status()
+        if (text := watch.line(self.duration_s)) is not None:
+            print(("\r\x1b[2K" + text) if self.tty else text,
+                  end="" if self.tty else "\n", file=self.out, flush=True)
+
+
+def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
+               shutdown: ShutdownFlag, t0: float) -> _Outcome:
+    """Look at the fleet every ``POLL_S`` until the policy or a signal ends the run."""
+    out = progress.out
+    expected = len(run.scenario.robots) + 2  # robots, recorder, supervisor
+    all_alive = False
+    while True:
+        if shutdown.wait(POLL_S):
+            print(f"\n{shutdown.signal_name}: stopping the fleet", file=out)
+            return _Outcome(EXIT_INTERRUPTED)
+        if not all_alive and watch.alive_count() >= expected:
+            all_alive = True
+            print(f"all {len(run.scenario.robots)} robots alive after "
+                  f"{time.monotonic() - t0:.2f} s", file=out)
+        if (exit_code := _look_at_children(fleet, run.scenario, out)) is not None:
+            return _Outcome(exit_code)
+        progress.update(watch)
+
+
+def _run_children(fleet: _Fleet, run: _Run, opts: LaunchOptions, shutdown: ShutdownFlag
+                  ) -> _Outcome:
+    """Start the children, wait for the router, watch the run; the ``with`` blocks close
+    the launcher's own subscriber and session before the caller stops the fleet."""
+    out = opts.out
+    t0 = time.monotonic()
+    _start(fleet, run, opts)
+    progress = _Progress(out, tty=out.isatty() and not opts.quiet, quiet=opts.quiet,
+                         duration_s=run.duration_s)
     try:
-        watch_config = configs.get("launcher", opts.zenoh_config)
         router = fleet.by_role("router")[0]
-
-        def router_gone() -> str | None:
-            if router.process.poll() is not None:
-                return "the router exited"
-            if time.monotonic() - t0 > ROUTER_TIMEOUT_S:
-                return f"no answer from the router at {opts.listen} after {ROUTER_TIMEOUT_S:g} s"
-            return None
-
+        config = client_config(opts.listen,
+                               extra_config=run.zenoh_config("launcher", opts.zenoh_config))
         with contextlib.ExitStack() as stack:
             try:
                 session = stack.enter_context(open_session(
-                    client_config(opts.listen, extra_config=watch_config), shutdown,
-                    give_up=router_gone))
+                    config, shutdown, give_up=_router_gone(router, opts.listen, t0)))
             except ShutdownBeforeOpenError:
                 print(f"\n{shutdown.signal_name}: stopping the fleet", file=out)
-                return 130
+                return _Outcome(EXIT_INTERRUPTED, summarise=False)
             except SessionError as exc:
                 if router.process.poll() is not None:
                     _report_death(router, out)
                 else:
                     print(f"formation run: {exc}; the router's log: {router.log_path}", file=out)
-                return 1
-            watch = _Watch(session, scenario.name, progress=not opts.quiet)
-            expected = len(scenario.robots) + 2  # robots, recorder, supervisor
-            all_alive_at: float | None = None
-            last_line = 0.0
-            supervisor = fleet.by_role("supervisor")[0]
-            try:
-                while True:
-                    if shutdown.wait(0.05):
-                        interrupted = True
-                        print(f"\n{shutdown.signal_name}: stopping the fleet", file=out)
-                        break
-                    with watch.lock:
-                        alive = len(watch.alive)
-                    if all_alive_at is None and alive >= expected:
-                        all_alive_at = time.monotonic() - t0
-                        print(f"all {len(scenario.robots)} robots alive after "
-                              f"{all_alive_at:.2f} s", file=out)
-                    failed = [c for c in fleet.children if not c.reported
-                              and c.process.poll() is not None
-                              and (c.process.returncode != 0 or c.role in ("router", "recorder"))]
-                    fatal = False
-                    for c in failed:
-                        _report_death(c, out)
-                        if c.role != "robot":
-                            fatal = True  # router, recorder or supervisor: the run cannot go on
-                            continue
-                        cfg = scenario.robot_by_id(c.name)
-                        if cfg.restart == "on-failure" and c.restarts < cfg.max_restarts:
-                            print(f"restarting robot {c.name!r} "
-                                  f"({c.restarts + 1} of {cfg.max_restarts})", file=out)
-                            fleet.restart(c)
-                        elif scenario.on_failure != "continue":
-                            fatal = True
-                    if fatal:
-                        status = 1
-                        break
-                    if supervisor.process.poll() is not None:
-                        status = 0 if supervisor.process.returncode == 0 else 1
-                        if status and not supervisor.reported:
-                            _report_death(supervisor, out)
-                        break
-                    now = time.monotonic()
-                    if not opts.quiet and now - last_line >= (0.2 if tty else 2.0):
-                        last_line = now
-                        watch.ask_status()
-                    if (text := watch.line(duration_s)) is not None:
-                        print(("\r\x1b[2K" + text) if tty else text,
-                              end="" if tty else "\n", file=out, flush=True)
-            finally:
-                watch.close()
+                return _Outcome(EXIT_FAILED, summarise=False)
+            watch = stack.enter_context(
+                _Watch(session, run.scenario.name, progress=not opts.quiet))
+            return _watch_run(fleet, watch, run, progress, shutdown, t0)
     finally:
-        if tty:
+        if progress.tty:
             print(file=out)
-        fleet.stop_all()
-    for c in fleet.children:
-        if c.role == "recorder" and c.process.returncode not in (0, None) and not c.reported:
-            _report_death(c, out)
-    _print_summary(record, scenario, duration_s, out)
-    if interrupted:
-        return 130
-    return status
+
+
+def run_fleet(opts: LaunchOptions) -> int:
+    """Launch, run and stop a whole fleet; returns the exit code of ``formation run``."""
+    run = _resolve(opts)
+    shutdown = ShutdownFlag()
+    with _Fleet(run.recording_path) as fleet:
+        outcome = _run_children(fleet, run, opts, shutdown)
+    if not outcome.summarise:
+        return outcome.exit_code
+    for c in fleet.by_role("recorder"):
+        if c.process.returncode not in (0, None) and not c.reported:
+            _report_death(c, opts.out)
+    _print_summary(run.recording_path, run.scenario, run.duration_s, opts.out)
+    return outcome.exit_code
 
 
 def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: TextIO) -> None:

@@ -1,32 +1,36 @@
 """Checking operator requests against the fleet before anything is sent.
 
-Pure functions over a snapshot of what the supervisor knows (``FleetView``). A request
-either becomes the formation commands that carry it out, or raises ``RequestRejectedError``
-with a reason an operator can act on; nothing half-applied.
+Pure functions over plain values: a requested change (``FollowerChange`` or
+``ShapeChange``) and a snapshot of what the supervisor knows (``FleetView``). A request
+either becomes the ``PlannedChange`` of each follower that carries it out, or raises
+``RequestRejectedError`` with a reason an operator can act on; nothing half-applied.
+The supervisor process maps the wire's requests to these and the plan back to
+formation commands.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from bus.messages import FormationCommand, SetRequest, ShapeRequest
 from robots.angles import wrap_angle
 from robots.controller import relative_position
 from robots.errors import FormationError
-from supervisor.live.shapes import shape_slots
+from supervisor.live.shapes import SHAPES, shape_slots
 
 __all__ = [
     "MAX_DURATION_S",
     "WHEEL_MARGIN",
     "FleetView",
+    "FollowerChange",
+    "PlannedChange",
     "RequestRejectedError",
     "RobotView",
+    "ShapeChange",
     "plan_request",
-    "required_wheel_speed",
+    "required_wheel_speed_rad_s",
 ]
 
 MAX_DURATION_S = 600.0
@@ -40,10 +44,49 @@ class RequestRejectedError(FormationError, ValueError):
 
 
 @dataclass(frozen=True)
+class FollowerChange:
+    """A requested change of one follower, blended over ``duration_s``: its distance
+    ``l_m`` and bearing ``phi_rad`` to its leader and/or a new ``leader``; None leaves a
+    value as it is."""
+
+    robot: str
+    duration_s: float
+    l_m: float | None = None
+    phi_rad: float | None = None
+    leader: str | None = None
+
+
+@dataclass(frozen=True)
+class ShapeChange:
+    """A requested arrangement of every follower of fleet leader ``root`` (None: the
+    first robot without a leader) in a named ``shape`` (``shapes.SHAPES``), ``spacing_m``
+    apart, over ``duration_s``."""
+
+    shape: str
+    spacing_m: float
+    duration_s: float
+    root: str | None = None
+
+
+@dataclass(frozen=True)
+class PlannedChange:
+    """What one follower is told to do: blend to ``l_m`` and ``phi_rad`` (None: keep
+    its value) over ``duration_s``, following ``leader`` from then on (None: the leader
+    it has)."""
+
+    robot_id: str
+    duration_s: float
+    l_m: float | None
+    phi_rad: float | None
+    leader: str | None
+
+
+@dataclass(frozen=True)
 class RobotView:
     """One robot as the supervisor sees it. ``pose`` = ``(x_m, y_m, theta_rad)`` and
     ``twist`` = ``(v_mps, omega_rad_s)`` from its newest state (None before any);
-    ``reference`` = ``(l_m, phi_rad)`` it is tracking, None for a robot without leader."""
+    ``target`` = ``(l_m, phi_rad)``, the (l*, phi*) its reference ends at after every
+    change sent so far, None for a robot without leader."""
 
     robot_id: str
     leader: str | None
@@ -52,15 +95,19 @@ class RobotView:
     max_wheel_speed_rad_s: float
     pose: tuple[float, float, float] | None = None
     twist: tuple[float, float] | None = None
-    reference: tuple[float, float] | None = None
+    target: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
 class FleetView:
+    """Every robot of the fleet by id, and the smallest l* a change may ask for."""
+
     robots: dict[str, RobotView]
     min_separation_m: float
 
     def root_of(self, robot_id: str) -> str:
+        """The fleet leader at the top of ``robot_id``'s chain of leaders (where a cycle
+        closes, the last robot before it)."""
         seen = {robot_id}
         current = robot_id
         while (lead := self.robots[current].leader) is not None:
@@ -71,7 +118,7 @@ class FleetView:
         return current
 
 
-def required_wheel_speed(
+def required_wheel_speed_rad_s(
     leader_twist: tuple[float, float],
     start: tuple[float, float],
     target: tuple[float, float],
@@ -92,7 +139,7 @@ def required_wheel_speed(
     return speed / wheel_radius_m
 
 
-def _shortest_duration(
+def _shortest_duration_s(
     leader_twist: tuple[float, float], start: tuple[float, float], target: tuple[float, float],
     robot: RobotView,
 ) -> float | None:
@@ -110,9 +157,9 @@ def _finite(name: str, value: float | None) -> None:
 
 
 def _check_set(
-    view: FleetView, req: SetRequest, *, check_cycle: bool
+    view: FleetView, req: FollowerChange, *, check_cycle: bool
 ) -> tuple[RobotView, str, tuple[float, float], tuple[float, float]]:
-    """Validate one set request; returns (robot, leader, start (l, phi), target (l, phi))."""
+    """Validate one follower's change; returns (robot, leader, start (l, phi), target (l, phi))."""
     if req.robot not in view.robots:
         raise RequestRejectedError(
             f"robot {req.robot!r}: no such robot; expected one of {', '.join(sorted(view.robots))}"
@@ -152,7 +199,7 @@ def _check_set(
                     "(a cycle of leaders)"
                 )
             walk = view.robots[walk].leader
-    current = robot.reference
+    current = robot.target
     start = current
     if req.leader is not None and req.leader != robot.leader:
         lead = view.robots[req.leader]
@@ -167,9 +214,10 @@ def _check_set(
     target = (req.l_m if req.l_m is not None else current[0],
               req.phi_rad if req.phi_rad is not None else current[1])
     lead_twist = view.robots[leader].twist or (0.0, 0.0)
-    need = required_wheel_speed(lead_twist, start, target, req.duration_s, robot.wheel_radius_m)
+    need = required_wheel_speed_rad_s(lead_twist, start, target, req.duration_s,
+                                      robot.wheel_radius_m)
     if need > WHEEL_MARGIN * robot.max_wheel_speed_rad_s:
-        shortest = _shortest_duration(lead_twist, start, target, robot)
+        shortest = _shortest_duration_s(lead_twist, start, target, robot)
         hint = (f"; a duration_s of at least {math.ceil(shortest * 10) / 10:g} s would do"
                 if shortest is not None and math.isfinite(shortest * 10) else "")
         raise RequestRejectedError(
@@ -179,37 +227,29 @@ def _check_set(
     return robot, leader, start, target
 
 
-def plan_request(
-    view: FleetView,
-    request: SetRequest | ShapeRequest,
-    start_s: float,
-    stamp_ns: int,
-    next_seq: Callable[[str], int],
-) -> list[FormationCommand]:
-    """The commands that carry out ``request`` from sim time ``start_s``, all or nothing.
-
-    ``next_seq(robot_id)`` hands out command sequence numbers; it is called only once
-    the whole request has been validated.
-    """
-    if isinstance(request, SetRequest):
+def plan_request(view: FleetView, request: FollowerChange | ShapeChange) -> list[PlannedChange]:
+    """The change of each follower that carries out ``request``, all or nothing: either
+    every change is valid against ``view`` or ``RequestRejectedError`` says why not."""
+    if isinstance(request, FollowerChange):
         checked = [(request, _check_set(view, request, check_cycle=True)[0])]
     else:
         # shape_slots builds a tree under the root (each slot follows the root or an
         # earlier slot), so the new topology has no cycle whatever the old one was.
         checked = [(s, _check_set(view, s, check_cycle=False)[0])
                    for s in _shape_sets(view, request)]
-    commands = []
+    planned = []
     for s, robot in checked:
         change_leader = s.leader is not None and s.leader != robot.leader
-        commands.append(FormationCommand(
-            seq=next_seq(s.robot), stamp_ns=stamp_ns, robot_id=s.robot, start_s=start_s,
-            duration_s=s.duration_s, l_m=s.l_m, phi_rad=s.phi_rad,
+        planned.append(PlannedChange(
+            robot_id=s.robot, duration_s=s.duration_s, l_m=s.l_m, phi_rad=s.phi_rad,
             leader=s.leader if change_leader else None,
         ))
-    return commands
+    return planned
 
 
-def _shape_sets(view: FleetView, req: ShapeRequest) -> list[SetRequest]:
+def _shape_sets(view: FleetView, req: ShapeChange) -> list[FollowerChange]:
+    if req.shape not in SHAPES:
+        raise RequestRejectedError(f"shape {req.shape!r}: expected one of {', '.join(SHAPES)}")
     _finite("spacing_m", req.spacing_m)
     _finite("duration_s", req.duration_s)
     if not req.spacing_m > 0.0:
@@ -234,6 +274,6 @@ def _shape_sets(view: FleetView, req: ShapeRequest) -> list[SetRequest]:
                 f"spacing_m: {req.spacing_m:g} m puts {slot.robot_id!r} {slot.l_m:g} m from its "
                 f"leader, below min_separation_m {view.min_separation_m:g} m"
             )
-        sets.append(SetRequest(robot=slot.robot_id, l_m=slot.l_m, phi_rad=slot.phi_rad,
-                               duration_s=req.duration_s, leader=slot.leader))
+        sets.append(FollowerChange(robot=slot.robot_id, l_m=slot.l_m, phi_rad=slot.phi_rad,
+                                   duration_s=req.duration_s, leader=slot.leader))
     return sets
