@@ -34,7 +34,7 @@ def _query(connect: str, key: str, payload: bytes | None, zenoh_config: Path | N
     return None
 
 
-def _request(args: Any) -> dict[str, Any]:
+def _request_json(args: Any) -> dict[str, Any]:
     if args.action == "set":
         req: dict[str, Any] = {"kind": "set", "robot": args.robot}
         if args.l_m is not None:
@@ -82,7 +82,7 @@ def run_command(args: Any, out: TextIO | None = None) -> int:
         if args.action == "status":
             data = _query(args.connect, status_key(fleet), None, args.zenoh_config)
         else:
-            payload = json.dumps(_request(args)).encode()
+            payload = json.dumps(_request_json(args)).encode()
             data = _query(args.connect, request_key(fleet), payload, args.zenoh_config)
     except SessionError as exc:
         print(f"formation command: cannot reach the router at {args.connect}: {exc}",

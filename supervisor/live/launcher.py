@@ -98,18 +98,19 @@ class _Run:
     recording_path: Path
     secure_configs: dict[str, Path]
 
-    def zenoh_config(self, process: str, default: Path | None) -> Path | None:
-        return self.secure_configs.get(process, default)
+    def zenoh_config(self, process_name: str, default: Path | None) -> Path | None:
+        return self.secure_configs.get(process_name, default)
 
 
 @dataclass(frozen=True)
-class _Command:
-    """One child to start: its role, its name (the robot id, else the role), the name
-    of its zenoh config (``robot-<id>`` for a robot) and its ``formation`` arguments."""
+class _ChildPlan:
+    """One child to start: its role, its name (the robot id, else the role), its process
+    name as ``bus.access`` knows it (``robot-<id>`` for a robot, else the role) and its
+    ``formation`` arguments."""
 
     role: Role
     name: str
-    process: str
+    process_name: str
     args: list[str]
 
 
@@ -120,7 +121,7 @@ class _Child:
     process: subprocess.Popen[bytes]
     log_path: Path
     log_file: IO[bytes]
-    command: list[str]
+    argv: list[str]
     reported: bool = False
     restarts: int = 0
 
@@ -259,30 +260,30 @@ class _Fleet:
         with self._log_files:
             self.stop_all()
 
-    def spawn(self, command: _Command, zenoh_config: Path | None) -> _Child:
+    def spawn(self, plan: _ChildPlan, zenoh_config: Path | None) -> _Child:
         path = self.recording_path
-        log_path = path.with_name(f"{path.stem}.{command.name}.log")
+        log_path = path.with_name(f"{path.stem}.{plan.name}.log")
         log_file = self._log_files.enter_context(log_path.open("wb"))
-        cmd = [sys.executable, "-u", "-m", "supervisor.cli", *command.args]
+        argv = [sys.executable, "-u", "-m", "supervisor.cli", *plan.args]
         if zenoh_config is not None:
-            cmd += ["--zenoh-config", str(zenoh_config)]
-        child = _Child(command.name, command.role, self._popen(cmd, log_file), log_path,
-                       log_file, cmd)
+            argv += ["--zenoh-config", str(zenoh_config)]
+        child = _Child(plan.name, plan.role, self._popen(argv, log_file), log_path,
+                       log_file, argv)
         self.children.append(child)
         return child
 
     @staticmethod
-    def _popen(cmd: list[str], log_file: IO[bytes]) -> subprocess.Popen[bytes]:
+    def _popen(argv: list[str], log_file: IO[bytes]) -> subprocess.Popen[bytes]:
         return subprocess.Popen(
-            cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
+            argv, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
             start_new_session=True, preexec_fn=_die_with_parent,
         )
 
     def restart(self, child: _Child) -> None:
-        """Start ``child``'s command again; its output goes on in the same log file."""
+        """Start ``child``'s ``argv`` again; its output goes on in the same log file."""
         child.log_file.write(f"--- restart {child.restarts + 1} ---\n".encode())
         child.log_file.flush()
-        child.process = self._popen(child.command, child.log_file)
+        child.process = self._popen(child.argv, child.log_file)
         child.restarts += 1
         child.reported = False
 
@@ -321,7 +322,8 @@ def _report_death(child: _Child, out: TextIO) -> None:
         print(f"  | {line}", file=out)
 
 
-def _commands(opts: LaunchOptions, scenario: Scenario, recording_path: Path) -> list[_Command]:
+def _child_plans(opts: LaunchOptions, scenario: Scenario, recording_path: Path
+                 ) -> list[_ChildPlan]:
     """Every child of the run, in the order they start: router, recorder, supervisor,
     then the robots."""
     scen = [str(opts.scenario_path)] if opts.scenario_path is not None else []
@@ -331,16 +333,16 @@ def _commands(opts: LaunchOptions, scenario: Scenario, recording_path: Path) -> 
         sup.append("--lockstep")
     if opts.duration_s is not None:
         sup += ["--duration-s", repr(opts.duration_s)]
-    commands = [
-        _Command("router", "router", "router", ["router", "--listen", opts.listen]),
-        _Command("recorder", "recorder", "recorder",
-                 ["record", str(recording_path), "--fleet", scenario.name, *connect]),
-        _Command("supervisor", "supervisor", "supervisor", sup),
+    plans = [
+        _ChildPlan("router", "router", "router", ["router", "--listen", opts.listen]),
+        _ChildPlan("recorder", "recorder", "recorder",
+                   ["record", str(recording_path), "--fleet", scenario.name, *connect]),
+        _ChildPlan("supervisor", "supervisor", "supervisor", sup),
     ]
     for r in scenario.robots:
-        commands.append(_Command("robot", r.id, f"robot-{r.id}",
-                                 ["robot", *scen, "--id", r.id, *connect]))
-    return commands
+        plans.append(_ChildPlan("robot", r.id, f"robot-{r.id}",
+                                ["robot", *scen, "--id", r.id, *connect]))
+    return plans
 
 
 def _resolve(opts: LaunchOptions) -> _Run:
@@ -364,8 +366,8 @@ def _resolve(opts: LaunchOptions) -> _Run:
 
 def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
     """Start every child and say what was started."""
-    for command in _commands(opts, run.scenario, run.recording_path):
-        fleet.spawn(command, run.zenoh_config(command.process, opts.zenoh_config))
+    for plan in _child_plans(opts, run.scenario, run.recording_path):
+        fleet.spawn(plan, run.zenoh_config(plan.process_name, opts.zenoh_config))
     print(f"fleet {run.scenario.name!r}: {len(run.scenario.robots)} robots, "
           f"{'lockstep' if opts.lockstep else 'real time'}, {run.duration_s:g} s, router "
           f"{opts.listen}; logs beside {run.recording_path}", file=opts.out)

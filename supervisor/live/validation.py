@@ -156,7 +156,7 @@ def _finite(name: str, value: float | None) -> None:
         raise RequestRejectedError(f"{name}: {value!r} is not a finite number")
 
 
-def _check_set(
+def _check_change(
     view: FleetView, req: FollowerChange, *, check_cycle: bool
 ) -> tuple[RobotView, str, tuple[float, float], tuple[float, float]]:
     """Validate one follower's change; returns (robot, leader, start (l, phi), target (l, phi))."""
@@ -231,12 +231,12 @@ def plan_request(view: FleetView, request: FollowerChange | ShapeChange) -> list
     """The change of each follower that carries out ``request``, all or nothing: either
     every change is valid against ``view`` or ``RequestRejectedError`` says why not."""
     if isinstance(request, FollowerChange):
-        checked = [(request, _check_set(view, request, check_cycle=True)[0])]
+        checked = [(request, _check_change(view, request, check_cycle=True)[0])]
     else:
         # shape_slots builds a tree under the root (each slot follows the root or an
         # earlier slot), so the new topology has no cycle whatever the old one was.
-        checked = [(s, _check_set(view, s, check_cycle=False)[0])
-                   for s in _shape_sets(view, request)]
+        checked = [(s, _check_change(view, s, check_cycle=False)[0])
+                   for s in _shape_changes(view, request)]
     planned = []
     for s, robot in checked:
         change_leader = s.leader is not None and s.leader != robot.leader
@@ -247,7 +247,7 @@ def plan_request(view: FleetView, request: FollowerChange | ShapeChange) -> list
     return planned
 
 
-def _shape_sets(view: FleetView, req: ShapeChange) -> list[FollowerChange]:
+def _shape_changes(view: FleetView, req: ShapeChange) -> list[FollowerChange]:
     if req.shape not in SHAPES:
         raise RequestRejectedError(f"shape {req.shape!r}: expected one of {', '.join(SHAPES)}")
     _finite("spacing_m", req.spacing_m)
