@@ -53,7 +53,7 @@ def _base(mode: str, lease_ms: int, extra_config: Path | None) -> zenoh.Config:
     if extra_config is not None:
         try:
             config = zenoh.Config.from_file(str(extra_config))
-        except Exception as exc:  # zenoh raises its own error type for bad files
+        except zenoh.ZError as exc:  # a missing file, or one that does not parse
             raise SessionError(f"{extra_config}: not a valid zenoh config: {exc}") from None
     else:
         config = zenoh.Config()
@@ -113,7 +113,7 @@ def _open_interruptibly(
     def opener() -> None:
         try:
             session = zenoh.open(config)
-        except Exception as exc:  # handed to the caller below
+        except zenoh.ZError as exc:  # handed to the caller below
             result["error"] = exc
             return
         with lock:
@@ -146,6 +146,8 @@ def _open_interruptibly(
                         ", ".join(json.loads(config.get_json("connect/endpoints"))) or "?")
     if "error" in result:
         raise result["error"]
+    if "session" not in result:  # the opener died of an error zenoh does not raise (on stderr)
+        raise SessionError("cannot open zenoh session: the opening thread ended without one")
     session: zenoh.Session = result["session"]
     return session
 
@@ -161,7 +163,7 @@ def settle(session: zenoh.Session, key: str, timeout_s: float = 1.0) -> bool:
     its last 202 in about half the tries, and none in 24 tries with this round trip
     before the close. That is a measurement, not a guarantee zenoh gives: the answer
     need not travel behind the data. The recorder also settles before it stops
-    receiving (``bus.recorder.Recorder.stop``). About a millisecond.
+    receiving (``bus.recording.recorder.Recorder.stop``). About a millisecond.
     """
     if not session.info.routers_zid():
         return False
@@ -187,9 +189,7 @@ def open_session(
     try:
         session = zenoh.open(config) if shutdown is None else _open_interruptibly(
             config, shutdown, give_up)
-    except (ShutdownBeforeOpenError, SessionError):
-        raise
-    except Exception as exc:
+    except zenoh.ZError as exc:
         raise SessionError(f"cannot open zenoh session: {exc}") from None
     try:
         yield session

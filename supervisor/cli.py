@@ -98,7 +98,7 @@ def _cmd_supervisor(args: argparse.Namespace) -> int:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from bus.recorder import run_recorder
+    from bus.recording.recorder import run_recorder
 
     return run_recorder(args.out, fleet=args.fleet or "paper", connect=args.connect,
                         zenoh_config=args.zenoh_config)

@@ -25,7 +25,8 @@ PROJECT = ("robots", "bus", "supervisor")
 
 FLOORS: dict[str, int] = {
     "robots": 1,              # pure: math, rules, the scenario, the decision
-    "bus": 2,                 # the wire, keys, sessions, MCAP, recorder, router, replay
+    "bus": 2,                 # the wire, keys, sessions, router
+    "bus.recording": 2,       # MCAP: writer, reader, integrity, copier, recorder, replay
     "robots.node": 3,         # the robot process
     "supervisor.offline": 4,  # offline log tools
     "supervisor.live": 5,     # launcher, supervisor process, validation, shapes, commands
@@ -38,10 +39,13 @@ PURE_PACKAGES = ("robots",)
 PURE_MODULES = (
     "bus.impairment",
     "bus.keys",
+    "bus.messages",
     "supervisor.live.shapes",
     "supervisor.live.validation",
     "supervisor.offline.analysis",
+    "supervisor.offline.ideal",
     "supervisor.offline.latency",
+    "supervisor.offline.series",
 )
 """Pure modules that live beside process code in their package."""
 IMPURE_LIBRARIES = ("zenoh", "mcap", "socket", "subprocess", "threading", "signal",

@@ -51,7 +51,7 @@ from bus.messages import (
     decode,
 )
 from bus.recording import LoggedMessage, LogReader, LogWriter
-from bus.replay import ReplayError, ReplayPlan, TopicFilter
+from bus.recording.replay import ReplayError, ReplayPlan, TopicFilter
 from bus.session import ShutdownFlag
 from robots.errors import LogError, ScenarioError
 from robots.node.process import RobotNode

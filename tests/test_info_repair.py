@@ -28,11 +28,11 @@ from mcap.records import MessageIndex
 
 from bus.keys import scenario_key, state_key
 from bus.messages import Pose2D, RobotState, ScenarioMessage, Twist2D, WheelSpeeds
-from bus.recording import LogWriter
+from bus.recording import MCAP_MAGIC, LogWriter, check_log_start
 from robots.errors import LogError
 from robots.scenario import Scenario
 from robots.simulation import simulate
-from supervisor.offline.info_cmd import MCAP_MAGIC, LogInfo, check_log_start, log_info, run_info
+from supervisor.offline.info_cmd import LogInfo, log_info, run_info
 from supervisor.offline.repair_cmd import repair_log, run_repair
 from supervisor.offline.simulation_log import write_trace
 

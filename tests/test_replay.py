@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 
 from bus.keys import alive_key
 from bus.recording import LoggedMessage, LogReader
-from bus.replay import ReplayError, ReplayPlan, TopicFilter, replay
+from bus.recording.replay import ReplayError, ReplayPlan, TopicFilter, replay
 from bus.session import client_config
 from fleet_helpers import free_endpoint, wait_alive
 from robots.errors import LogError

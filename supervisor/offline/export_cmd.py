@@ -16,7 +16,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from mcap.records import Channel
+from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from bus.foxglove import (
@@ -30,7 +30,7 @@ from bus.foxglove import (
 )
 from bus.keys import parse_key
 from bus.messages import MessageError, RobotState, ScenarioMessage, decode, schema_name
-from bus.recording import PROFILE, LoggedMessage, LogReader
+from bus.recording import PROFILE, LogCopier, LoggedMessage, LogReader
 from robots.errors import LogError
 from robots.scenario import RobotDefaults, Scenario
 
@@ -64,66 +64,35 @@ def _geometry_lookup(scenario: Scenario | None) -> GeometryOf:
 
 
 class _Export:
-    """The output file: original channels mapped one to one, Foxglove channels per fleet."""
+    """The output file: the original records copied one to one, Foxglove channels per
+    fleet beside them."""
 
     def __init__(self, writer: Writer, reader: LogReader, geometry: GeometryOf) -> None:
         self._writer = writer
-        self._reader = reader
+        self._copier = LogCopier(reader, writer)
         self._geometry = geometry
-        self._schema_ids: dict[int, int] = {0: 0}
-        self._channel_ids: dict[int, int] = {}
-        self._by_topic_schema: dict[tuple[str, str], int] = {}
         self._foxglove_schemas: dict[str, int] = {}
         self._foxglove_channels: dict[str, tuple[int, list[int]]] = {}
-        self.copied = 0
         self.transforms = 0
         self.undecodable_states = 0
         self.foxglove_topics: list[str] = []
 
-    def _copy_channel(self, original_id: int, channel: Channel) -> int:
-        if original_id not in self._channel_ids:
-            if channel.schema_id not in self._schema_ids:
-                s = self._reader.schemas[channel.schema_id]
-                self._schema_ids[channel.schema_id] = self._writer.register_schema(
-                    s.name, s.encoding, s.data
-                )
-            self._channel_ids[original_id] = self._writer.register_channel(
-                channel.topic, channel.message_encoding, self._schema_ids[channel.schema_id],
-                dict(channel.metadata),
-            )
-        return self._channel_ids[original_id]
-
-    def _original_channel(self, msg: LoggedMessage) -> int:
-        """The original channel of ``msg``, found by topic and schema name: LoggedMessage
-        does not carry the channel id, and a topic can have a second, schema-less channel
-        for bytes that did not decode."""
-        key = (msg.topic, msg.schema_name)
-        if key not in self._by_topic_schema:
-            taken = set(self._by_topic_schema.values())
-            for cid, ch in self._reader.channels.items():
-                schema = self._reader.schemas.get(ch.schema_id)
-                name = schema.name if schema is not None else ""
-                if cid not in taken and ch.topic == msg.topic and name == msg.schema_name:
-                    self._by_topic_schema[key] = cid
-                    break
-            else:
-                raise LogError(f"{self._reader.path}: no channel for topic {msg.topic!r}")
-        return self._by_topic_schema[key]
+    @property
+    def copied(self) -> int:
+        """Original messages copied so far."""
+        return self._copier.message_count
 
     def copy(self, msg: LoggedMessage) -> None:
-        cid = self._original_channel(msg)
-        out = self._copy_channel(cid, self._reader.channels[cid])
-        self._writer.add_message(out, log_time=msg.log_time_ns, data=msg.data,
-                                 publish_time=msg.publish_time_ns, sequence=msg.sequence)
-        self.copied += 1
+        self._copier.copy_message(msg)
 
     def _foxglove(self, topic: str, schema: str, payload: object, msg: LoggedMessage) -> None:
         if topic not in self._foxglove_channels:
             if schema not in self._foxglove_schemas:
                 self._foxglove_schemas[schema] = self._writer.register_schema(
-                    schema, "jsonschema", schema_data(schema)
+                    schema, SchemaEncoding.JSONSchema, schema_data(schema)
                 )
-            channel = self._writer.register_channel(topic, "json", self._foxglove_schemas[schema])
+            channel = self._writer.register_channel(
+                topic, MessageEncoding.JSON, self._foxglove_schemas[schema])
             self._foxglove_channels[topic] = (channel, [0])
             self.foxglove_topics.append(topic)
         channel, counter = self._foxglove_channels[topic]
@@ -150,11 +119,9 @@ class _Export:
         self.transforms += 1
 
     def finish(self) -> None:
-        """Copy what the log declared but never used: empty channels, metadata."""
-        for cid, channel in self._reader.channels.items():
-            self._copy_channel(cid, channel)
-        for name, data in self._reader.metadata.items():
-            self._writer.add_metadata(name, data)
+        """Copy what the log declared but never used (schemas, empty channels) and its
+        metadata records."""
+        self._copier.copy_rest()
 
 
 def run_export(log_path: Path, foxglove_out: Path) -> int:

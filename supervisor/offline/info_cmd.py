@@ -2,7 +2,8 @@
 it is whole, like ``ros2 bag info``.
 
 A complete file is described from its summary section, after checks that the summary is
-the one this file ends with (footer, summary CRC, every chunk index pointing at a chunk).
+the one this file ends with (``bus.recording.trusted_summary``: footer, summary CRC, every
+chunk index pointing at a chunk).
 Anything else (no summary, a file cut short, a check that fails) is read front to back
 with ``bus.recording.LogReader``, which keeps every complete chunk; the report then says
 how the read ended. ``full_scan=True`` reads front to back even when a summary is there.
@@ -10,62 +11,46 @@ how the read ended. ``full_scan=True`` reads front to back even when a summary i
 
 from __future__ import annotations
 
-import json
-import struct
 import sys
-import zlib
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Literal
 
-from mcap.opcode import Opcode
-from mcap.reader import make_reader
+from mcap.reader import McapReader
 from mcap.records import Channel, Header, Schema
 from pydantic import BaseModel, ConfigDict
 
 from bus.keys import parse_key
 from bus.messages import ScenarioMessage, decode
-from bus.recording import SCENARIO_METADATA, LoggedMessage, LogReader
-from robots.errors import FormationError, LogError
+from bus.recording import (
+    INVALID_METADATA_KEY,
+    MCAP_READ_ERRORS,
+    SCENARIO_METADATA,
+    LogReader,
+    LogStatus,
+    TrustedSummary,
+    check_log_start,
+    trusted_summary,
+)
+from robots.errors import FormationError
 from robots.scenario import Scenario
-from supervisor.offline.progress import Progress
+from supervisor.offline.progress import ScanProgress
 
 __all__ = [
-    "INVALID_METADATA_KEY",
-    "MCAP_MAGIC",
     "WALL_CLOCK_MIN_NS",
     "ChannelInfo",
-    "ChannelResolver",
     "LogInfo",
-    "LogStatus",
     "RobotInfo",
-    "ScanProgress",
-    "check_log_start",
     "log_info",
-    "read_status",
     "run_info",
 ]
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 WALL_CLOCK_MIN_NS = 10**18
 """Log times from 1e9 s after the Unix epoch (2001-09-09) on are wall-clock times; earlier
 ones are a simulated clock whose epoch is 0 (``formation simulate``)."""
-INVALID_METADATA_KEY = "formation.invalid"
-"""Channel metadata key marking bytes kept raw because they were not a valid message."""
-
-LogStatus = Literal["complete", "truncated", "corrupt"]
-"""``complete``: read to its footer. ``truncated``: the file ends before its footer (a
-writer that was killed). ``corrupt``: the file has its end, but the read stopped earlier
-at bytes that do not parse."""
 
 ScenarioSource = Literal["metadata", "message"]
-
-_MAX_HEADER_BYTES = 1 << 20
-_FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
-_FOOTER_LENGTH = 8 + 8 + 4
-_PROGRESS_EVERY = 1000
 
 
 class ChannelInfo(BaseModel):
@@ -136,170 +121,6 @@ class LogInfo(BaseModel):
     """Anything odd found on the way (a scenario that does not validate, ...)."""
 
 
-def check_log_start(path: Path) -> Header | None:
-    """The header record of the MCAP file at ``path``; None when the file ends inside it.
-
-    Raises ``LogError`` naming the file when it is not the start of an MCAP file: a missing
-    path, a directory, an empty file, no MCAP magic, or bytes after the magic that are not
-    a header record.
-    """
-    if not path.exists():
-        raise LogError(f"{path}: no such file")
-    if not path.is_file():
-        raise LogError(f"{path}: not a regular file")
-    try:
-        with path.open("rb") as f:
-            head = f.read(len(MCAP_MAGIC) + 9 + _MAX_HEADER_BYTES)
-    except OSError as exc:
-        raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if not head:
-        raise LogError(f"{path}: empty file (0 bytes), not an MCAP recording")
-    magic, rest = head[: len(MCAP_MAGIC)], head[len(MCAP_MAGIC):]
-    if magic != MCAP_MAGIC:
-        if MCAP_MAGIC.startswith(magic):
-            raise LogError(f"{path}: cut short inside the MCAP magic ({len(head)} bytes), "
-                           "nothing to read")
-        raise LogError(f"{path}: not an MCAP file (expected the MCAP magic, got {magic!r})")
-    return _parse_header(path, rest)
-
-
-def _parse_header(path: Path, rest: bytes) -> Header | None:
-    def garbage(what: str) -> LogError:
-        return LogError(f"{path}: not an MCAP file: after the magic {what}")
-
-    if not rest:
-        return None
-    if rest[0] != Opcode.HEADER:
-        raise garbage(f"comes opcode 0x{rest[0]:02x}, expected a header record (0x01)")
-    if len(rest) < 9:
-        return None
-    (length,) = struct.unpack_from("<Q", rest, 1)
-    if not 8 <= length <= _MAX_HEADER_BYTES:
-        raise garbage(f"a header record of {length} bytes, expected 8 to {_MAX_HEADER_BYTES}")
-    body = rest[9 : 9 + length]
-    strings: list[str] = []
-    at = 0
-    for name in ("profile", "library"):
-        if len(body) < at + 4:
-            return None
-        (n,) = struct.unpack_from("<I", body, at)
-        if at + 4 + n > length:
-            raise garbage(f"a header whose {name} ({n} bytes) overruns the record")
-        if len(body) < at + 4 + n:
-            return None
-        try:
-            strings.append(body[at + 4 : at + 4 + n].decode("utf-8"))
-        except UnicodeDecodeError:
-            raise garbage(f"a header whose {name} is not UTF-8") from None
-        at += 4 + n
-    return Header(profile=strings[0], library=strings[1])
-
-
-def read_status(path: Path, reader: LogReader) -> tuple[LogStatus, str | None]:
-    """How ``reader``'s front-to-back read of ``path`` ended, and what stopped it.
-
-    Call once ``reader.messages()`` has been consumed.
-    """
-    if not reader.truncated and reader.problem is None:
-        return "complete", None
-    detail = _plain_problem(reader.problem)
-    if not _ends_with_magic(path):
-        if not reader.truncated:
-            return "truncated", "the file ends inside its closing magic (every record was read)"
-        return "truncated", f"the file ends before its footer: {detail}"
-    return "corrupt", f"unreadable data before the footer: {detail}"
-
-
-def _plain_problem(problem: str | None) -> str:
-    if problem is None or problem.startswith("EndOfFile") or problem.startswith(
-        "error: unpack requires a buffer"
-    ):
-        return "the last record is cut off"
-    return problem
-
-
-def _ends_with_magic(path: Path) -> bool:
-    try:
-        with path.open("rb") as f:
-            f.seek(0, 2)
-            size = f.tell()
-            if size < 2 * len(MCAP_MAGIC):
-                return False
-            f.seek(size - len(MCAP_MAGIC))
-            return f.read() == MCAP_MAGIC
-    except OSError:
-        return False
-
-
-class ChannelResolver:
-    """The channel record a ``LoggedMessage`` of ``reader`` came on.
-
-    ``LoggedMessage`` carries the topic and schema name, not the channel id; the pair
-    names one channel in formation logs (raw invalid bytes share a topic with the valid
-    messages but have no schema). Of several channels with the same pair, the latest
-    seen wins. Call while iterating ``reader.messages()``.
-    """
-
-    def __init__(self, reader: LogReader) -> None:
-        self._reader = reader
-        self._cache: dict[tuple[str, str], Channel] = {}
-
-    def __call__(self, message: LoggedMessage) -> Channel:
-        key = (message.topic, message.schema_name)
-        channel = self._cache.get(key)
-        if channel is None:
-            channel = self._find(key)
-            self._cache[key] = channel
-        return channel
-
-    def _find(self, key: tuple[str, str]) -> Channel:
-        for channel in reversed(list(self._reader.channels.values())):
-            schema = self._reader.schemas.get(channel.schema_id)
-            if (channel.topic, schema.name if schema is not None else "") == key:
-                return channel
-        raise LogError(f"{self._reader.path}: a message on {key[0]!r} has no channel record")
-
-
-class ScanProgress:
-    """A progress line for a front-to-back read: seconds of log time read, against the
-    scenario's duration once its metadata record has been seen."""
-
-    def __init__(self, label: str, reader: LogReader, *, enabled: bool = True) -> None:
-        self._bar = Progress(label, unit=" s") if enabled else None
-        self._reader = reader
-        self._count = 0
-        self._first_ns: int | None = None
-        self._total_s: float | None = None
-
-    def seen(self, log_time_ns: int) -> None:
-        """Count one message read, logged at ``log_time_ns``."""
-        self._count += 1
-        if self._first_ns is None:
-            self._first_ns = log_time_ns
-        if self._bar is None or self._count % _PROGRESS_EVERY:
-            return
-        if self._total_s is None:
-            self._total_s = _scenario_duration_s(self._reader.metadata)
-        done_s = max(0.0, (log_time_ns - self._first_ns) / 1e9)
-        total_s = max(done_s, self._total_s or 0.0)
-        self._bar.update(done_s, total_s, f"{self._count:,} messages")
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-
-
-def _scenario_duration_s(metadata: Mapping[str, Mapping[str, str]]) -> float | None:
-    meta = metadata.get(SCENARIO_METADATA)
-    if meta is None:
-        return None
-    try:
-        value = json.loads(meta.get("scenario", ""))["duration_s"]
-    except (ValueError, TypeError, KeyError):
-        return None
-    return float(value) if isinstance(value, int | float) else None
-
-
 @dataclass
 class _Contents:
     """What was read, before it is described: channels by id and their message counts."""
@@ -334,65 +155,24 @@ def log_info(path: Path, *, full_scan: bool = False, progress: bool = False) -> 
 
 def _from_summary(path: Path, size: int, header: Header | None) -> _Contents | None:
     """The contents as the summary section states them, or None unless the file is whole
-    and its summary belongs to it."""
+    and its summary belongs to it (``bus.recording.trusted_summary``)."""
     if header is None:
         return None
     try:
         with path.open("rb") as f:
-            return _read_summary(f, size, header)
-    except Exception:  # anything off in the summary means: read the whole file instead
+            trusted = trusted_summary(f, size)
+            return None if trusted is None else _summary_contents(trusted, header)
+    except MCAP_READ_ERRORS:  # a scenario message that does not read: read the whole file
         return None
 
 
-def _read_summary(f: IO[bytes], size: int, header: Header) -> _Contents | None:
-    tail_bytes = _FOOTER_BYTES + len(MCAP_MAGIC)
-    if size < len(MCAP_MAGIC) + tail_bytes:
-        return None
-    footer_start = size - tail_bytes
-    f.seek(footer_start)
-    tail = f.read(tail_bytes)
-    opcode, length, summary_start, _, summary_crc = struct.unpack_from("<BQQQI", tail)
-    if tail[-len(MCAP_MAGIC):] != MCAP_MAGIC or opcode != Opcode.FOOTER or length != _FOOTER_LENGTH:
-        return None
-    if not len(MCAP_MAGIC) < summary_start <= footer_start:
-        return None
-    if summary_crc != 0:
-        f.seek(summary_start)
-        covered = f.read(footer_start + 1 + 8 + 8 + 8 - summary_start)
-        if zlib.crc32(covered) != summary_crc:
-            return None
-    f.seek(0)
-    reader = make_reader(f)
-    summary = reader.get_summary()
-    if summary is None or summary.statistics is None:
-        return None
-    stats = summary.statistics
-    for index in summary.chunk_indexes:
-        if index.chunk_start_offset + index.chunk_length > summary_start:
-            return None
-        f.seek(index.chunk_start_offset)
-        chunk_head = f.read(9)
-        if len(chunk_head) < 9 or chunk_head[0] != Opcode.CHUNK:
-            return None
-        if struct.unpack_from("<Q", chunk_head, 1)[0] != index.chunk_length - 9:
-            return None
+def _summary_contents(trusted: TrustedSummary, header: Header) -> _Contents:
+    summary, stats = trusted.summary, trusted.statistics
     counts = {cid: int(n) for cid, n in stats.channel_message_counts.items()}
-    if sum(counts.values()) != stats.message_count or not set(counts) <= set(summary.channels):
-        return None
-    records = list(reader.iter_metadata())
-    if len(records) != stats.metadata_count:
-        return None
-    metadata = {m.name: dict(m.metadata) for m in records}
+    metadata = {m.name: dict(m.metadata) for m in trusted.metadata}
     scenario_data = None
     if SCENARIO_METADATA not in metadata:
-        for cid, channel in sorted(summary.channels.items()):
-            if counts.get(cid) and _is_scenario_topic(channel.topic):
-                for _, _, message in reader.iter_messages(
-                    topics=[channel.topic], log_time_order=False
-                ):
-                    scenario_data = bytes(message.data)
-                    break
-                break
+        scenario_data = _first_scenario_message(trusted.reader, summary.channels, counts)
     has_messages = stats.message_count > 0
     return _Contents(
         header=header, status="complete", problem=None, read_from="summary",
@@ -403,17 +183,29 @@ def _read_summary(f: IO[bytes], size: int, header: Header) -> _Contents | None:
     )
 
 
+def _first_scenario_message(
+    reader: McapReader, channels: dict[int, Channel], counts: dict[int, int]
+) -> bytes | None:
+    """The first message of the first scenario channel that has messages, read by index."""
+    for cid, channel in sorted(channels.items()):
+        if counts.get(cid) and _is_scenario_topic(channel.topic):
+            for _, _, message in reader.iter_messages(
+                topics=[channel.topic], log_time_order=False
+            ):
+                return bytes(message.data)
+            return None
+    return None
+
+
 def _from_scan(path: Path, header: Header | None, *, progress: bool) -> _Contents:
     reader = LogReader(path)
-    channel_of = ChannelResolver(reader)
-    bar = ScanProgress(f"reading {path}", reader, enabled=progress)
     counts: dict[int, int] = {}
     start_ns: int | None = None
     end_ns: int | None = None
     scenario_data: bytes | None = None
-    try:
+    with ScanProgress(f"reading {path}", reader, enabled=progress) as bar:
         for message in reader.messages():
-            cid = channel_of(message).id
+            cid = message.channel_id
             count = counts.get(cid)
             if count is None:
                 count = 0
@@ -424,9 +216,7 @@ def _from_scan(path: Path, header: Header | None, *, progress: bool) -> _Content
             start_ns = t if start_ns is None else min(start_ns, t)
             end_ns = t if end_ns is None else max(end_ns, t)
             bar.seen(t)
-    finally:
-        bar.close()
-    status, problem = read_status(path, reader)
+    status, problem = reader.status()
     return _Contents(
         header=header, status=status, problem=problem, read_from="scan",
         schemas=dict(reader.schemas), channels=dict(reader.channels), counts=counts,

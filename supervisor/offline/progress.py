@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import time
+from collections.abc import Mapping
+from types import TracebackType
 from typing import TextIO
 
-__all__ = ["Progress"]
+from bus.recording import SCENARIO_METADATA, LogReader
+
+__all__ = ["Progress", "ScanProgress"]
+
+_SCAN_EVERY = 1000
 
 
 class Progress:
@@ -58,3 +65,61 @@ class Progress:
         if self._shown and self._tty:
             self._stream.write("\n")
             self._stream.flush()
+
+    def __enter__(self) -> Progress:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class ScanProgress:
+    """A progress line for a front-to-back read of a recording: seconds of log time read,
+    against the scenario's duration once its metadata record has been seen."""
+
+    def __init__(self, label: str, reader: LogReader, *, enabled: bool = True) -> None:
+        self._bar = Progress(label, unit=" s") if enabled else None
+        self._reader = reader
+        self._count = 0
+        self._first_ns: int | None = None
+        self._total_s: float | None = None
+
+    def seen(self, log_time_ns: int) -> None:
+        """Count one message read, logged at ``log_time_ns``."""
+        self._count += 1
+        if self._first_ns is None:
+            self._first_ns = log_time_ns
+        if self._bar is None or self._count % _SCAN_EVERY:
+            return
+        if self._total_s is None:
+            self._total_s = _scenario_duration_s(self._reader.metadata)
+        done_s = max(0.0, (log_time_ns - self._first_ns) / 1e9)
+        total_s = max(done_s, self._total_s or 0.0)
+        self._bar.update(done_s, total_s, f"{self._count:,} messages")
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+    def __enter__(self) -> ScanProgress:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def _scenario_duration_s(metadata: Mapping[str, Mapping[str, str]]) -> float | None:
+    meta = metadata.get(SCENARIO_METADATA)
+    if meta is None:
+        return None
+    try:
+        value = json.loads(meta.get("scenario", ""))["duration_s"]
+    except (ValueError, TypeError, KeyError):
+        return None
+    return float(value) if isinstance(value, int | float) else None

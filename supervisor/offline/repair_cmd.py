@@ -2,10 +2,11 @@
 cut short or is corrupt.
 
 The source is read front to back with ``bus.recording.LogReader``; every complete message
-is copied with its channel (topic, message encoding, metadata) and schema, then the
-metadata records, and the new file gets its summary and indexes. A source that reads to
-its footer without a problem is copied byte for byte. The output is written next to its
-final path and renamed into place, so a failed repair leaves no half-written file.
+is copied (``bus.recording.LogCopier``) with its channel (topic, message encoding,
+metadata) and schema, then the metadata records, and the new file gets its summary and
+indexes. A source that reads to its footer without a problem is copied byte for byte.
+The output is written next to its final path and renamed into place, so a failed repair
+leaves no half-written file.
 """
 
 from __future__ import annotations
@@ -15,21 +16,13 @@ import os
 import secrets
 import shutil
 from pathlib import Path
-from typing import IO
 
-from mcap.records import Header
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel, ConfigDict
 
-from bus.recording import LogReader
+from bus.recording import LogCopier, LogReader, LogStatus, check_log_start
 from robots.errors import LogError
-from supervisor.offline.info_cmd import (
-    ChannelResolver,
-    LogStatus,
-    ScanProgress,
-    check_log_start,
-    read_status,
-)
+from supervisor.offline.progress import ScanProgress
 
 __all__ = ["RepairResult", "repair_log", "run_repair"]
 
@@ -55,68 +48,6 @@ class RepairResult(BaseModel):
     metadata_count: int
 
 
-class _Copier:
-    """Copies records of one LogReader into a Writer, registering each schema and channel
-    once, under the output's own ids."""
-
-    def __init__(self, reader: LogReader, out: IO[bytes], header: Header | None) -> None:
-        self._reader = reader
-        self._writer = Writer(out, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD)
-        self._writer.start(profile=header.profile if header else "", library=_LIBRARY)
-        self._schema_ids: dict[int, int] = {}
-        self._channel_ids: dict[int, int] = {}
-        self.message_count = 0
-        self.metadata_count = 0
-
-    def copy(self, progress: ScanProgress) -> None:
-        channel_of = ChannelResolver(self._reader)
-        for message in self._reader.messages():
-            self._writer.add_message(
-                self._channel_id(channel_of(message).id), log_time=message.log_time_ns,
-                data=message.data, publish_time=message.publish_time_ns,
-                sequence=message.sequence,
-            )
-            self.message_count += 1
-            progress.seen(message.log_time_ns)
-        for schema_id in self._reader.schemas:
-            self._schema_id(schema_id)
-        for channel_id in self._reader.channels:
-            self._channel_id(channel_id)
-        for name, data in self._reader.metadata.items():
-            self._writer.add_metadata(name, dict(data))
-            self.metadata_count += 1
-        self._writer.finish()
-
-    @property
-    def schema_count(self) -> int:
-        return len(self._schema_ids)
-
-    @property
-    def channel_count(self) -> int:
-        return len(self._channel_ids)
-
-    def _schema_id(self, source_id: int) -> int:
-        schema = self._reader.schemas.get(source_id) if source_id else None
-        if schema is None:
-            return 0
-        if source_id not in self._schema_ids:
-            self._schema_ids[source_id] = self._writer.register_schema(
-                schema.name, schema.encoding, bytes(schema.data)
-            )
-        return self._schema_ids[source_id]
-
-    def _channel_id(self, source_id: int) -> int:
-        out_id = self._channel_ids.get(source_id)
-        if out_id is None:
-            channel = self._reader.channels[source_id]
-            out_id = self._writer.register_channel(
-                channel.topic, channel.message_encoding, self._schema_id(channel.schema_id),
-                dict(channel.metadata),
-            )
-            self._channel_ids[source_id] = out_id
-        return out_id
-
-
 def _check_output(src: Path, dst: Path) -> None:
     if dst.exists() or dst.is_symlink():
         if dst.is_dir():
@@ -135,16 +66,22 @@ def repair_log(src: Path, dst: Path, *, progress: bool = False) -> RepairResult:
     header = check_log_start(src)
     _check_output(src, dst)
     reader = LogReader(src)
-    bar = ScanProgress(f"repairing {src}", reader, enabled=progress)
     part = dst.with_name(f".{dst.name}.{secrets.token_hex(4)}.part")
     created = False
     try:
         dst.parent.mkdir(parents=True, exist_ok=True)
-        with part.open("xb") as out:
+        with (ScanProgress(f"repairing {src}", reader, enabled=progress) as bar,
+              part.open("xb") as out):
             created = True
-            copier = _Copier(reader, out, header)
-            copier.copy(bar)
-        status, problem = read_status(src, reader)
+            writer = Writer(out, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD)
+            writer.start(profile=header.profile if header else "", library=_LIBRARY)
+            copier = LogCopier(reader, writer)
+            for message in reader.messages():
+                copier.copy_message(message)
+                bar.seen(message.log_time_ns)
+            copier.copy_rest()
+            writer.finish()
+        status, problem = reader.status()
         if status == "complete":
             shutil.copyfile(src, part)
         os.replace(part, dst)
@@ -152,7 +89,6 @@ def repair_log(src: Path, dst: Path, *, progress: bool = False) -> RepairResult:
     except OSError as exc:
         raise LogError(f"{dst}: cannot write the repaired log: {exc.strerror or exc}") from None
     finally:
-        bar.close()
         if created:
             with contextlib.suppress(OSError):
                 part.unlink()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Sequence
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import zenoh
 
 from bus.keys import parse_key, settle_key
 from bus.recording import LogReader
-from bus.replay import ReplayPlan, replay
+from bus.recording.replay import ReplayPlan, replay
 from bus.session import ShutdownFlag, client_config, open_session
 from supervisor.offline.progress import Progress
 
@@ -51,32 +52,28 @@ def run_replay(
     all_late: list[int] = []
     rounds = 0
     config = client_config(connect, extra_config=zenoh_config)
-    with open_session(config, shutdown, settle_on=_settle_key_for(plan)) as session:
+    # The publishers are undeclared before the session settles and closes.
+    with (open_session(config, shutdown, settle_on=_settle_key_for(plan)) as session,
+          ExitStack() as declarations):
 
         def publish(key: str, data: bytes) -> None:
             pub = publishers.get(key)
             if pub is None:
-                pub = session.declare_publisher(
+                pub = publishers[key] = declarations.enter_context(session.declare_publisher(
                     key, congestion_control=zenoh.CongestionControl.BLOCK,
                     reliability=zenoh.Reliability.RELIABLE,
-                )
-                publishers[key] = pub
+                ))
             pub.put(data)
 
-        try:
-            while True:
-                bar = Progress(f"replay{f' #{rounds + 1}' if loop else ''}", unit=" msgs",
-                               delay_s=0.5, interval_s=2.0)
+        while True:
+            with Progress(f"replay{f' #{rounds + 1}' if loop else ''}", unit=" msgs",
+                          delay_s=0.5, interval_s=2.0) as bar:
                 late = replay(plan, publish, clock_ns=time.monotonic_ns,
                               sleep_s=shutdown.wait, progress=bar.update)
-                bar.close()
-                all_late += late
-                rounds += 1
-                if not loop or shutdown.requested:
-                    break
-        finally:
-            for pub in publishers.values():
-                pub.undeclare()
+            all_late += late
+            rounds += 1
+            if not loop or shutdown.requested:
+                break
     sent = len(all_late)
     print(f"sent {sent} messages in {rounds} pass{'es' if rounds != 1 else ''}"
           f"{' (interrupted)' if shutdown.requested else ''}")

@@ -12,14 +12,17 @@ import logging
 import queue
 import threading
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import TracebackType
 
 import zenoh
 
 from bus.keys import alive_key, fleet_pattern, settle_key
 from bus.messages import MessageError, ScenarioMessage, decode
-from bus.recording import LogWriter, message_type_for_topic
+from bus.recording.reader import message_type_for_topic
+from bus.recording.writer import LogWriter
 from bus.session import ShutdownFlag, client_config, open_session, settle
 
 __all__ = ["Recorder", "RecorderStats", "run_recorder"]
@@ -37,7 +40,8 @@ class RecorderStats:
 
 
 class Recorder:
-    """Records ``formation/<fleet>/**`` from ``session`` into ``path`` until ``stop()``."""
+    """Records ``formation/<fleet>/**`` from ``session`` into ``path`` until ``stop()`` or
+    the end of its ``with`` block, whichever comes first."""
 
     def __init__(
         self, path: Path, fleet: str, session: zenoh.Session, *, flush_interval_s: float = 0.5,
@@ -49,12 +53,29 @@ class Recorder:
         self._flush_interval_s = flush_interval_s
         self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
         self._session = session
-        self._writer = LogWriter(path)
         self._scenario_stored = False
-        self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
-        self._thread.start()
-        self._subscriber = session.declare_subscriber(fleet_pattern(fleet), self._on_sample)
-        self._token = session.liveliness().declare_token(alive_key(fleet, "recorder", name))
+        self._stopped = False
+        # Closed in reverse on stop: the token and the subscriber are undeclared, the
+        # writer thread drains the queue and ends, the file is finished.
+        with ExitStack() as resources:
+            self._writer = resources.enter_context(LogWriter(path))
+            self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+            self._thread.start()
+            resources.callback(self._end_drain)
+            resources.enter_context(session.declare_subscriber(fleet_pattern(fleet),
+                                                               self._on_sample))
+            resources.enter_context(
+                session.liveliness().declare_token(alive_key(fleet, "recorder", name)))
+            self._resources = resources.pop_all()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._queue.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
@@ -97,22 +118,25 @@ class Recorder:
                 self._writer.flush()
                 last_flush = now
 
+    def _end_drain(self) -> None:
+        self._queue.put(None)
+        self._thread.join()
+
     def stop(self) -> RecorderStats:
-        """Stop receiving, write what is queued, finish the file.
+        """Stop receiving, write what is queued, finish the file; idempotent.
 
         It settles first (``bus.session.settle``), which gives what the router is still
         handing it (a replay's or a fleet's last messages) time to come in. Zenoh orders
         the answer after none of it, so this narrows the window without closing it:
         whoever must have every message waits for it before stopping the recorder."""
+        if self._stopped:
+            return self.stats
+        self._stopped = True
         try:
             settle(self._session, settle_key(self.fleet))
-        except Exception as exc:  # zenoh's own error type; the file must be finished anyway
+        except zenoh.ZError as exc:  # a closed session, say; the file must be finished anyway
             log.warning("could not settle before stopping: %s", exc)
-        self._token.undeclare()
-        self._subscriber.undeclare()
-        self._queue.put(None)
-        self._thread.join()
-        self._writer.close()
+        self._resources.close()
         return self.stats
 
 
@@ -123,14 +147,13 @@ def run_recorder(
     """Record until SIGINT/SIGTERM, then finish the file; returns an exit code."""
     shutdown = ShutdownFlag()
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open_session(client_config(connect, extra_config=zenoh_config), shutdown) as session:
-        recorder = Recorder(path, fleet, session, flush_interval_s=flush_interval_s)
+    config = client_config(connect, extra_config=zenoh_config)
+    with (open_session(config, shutdown) as session,
+          Recorder(path, fleet, session, flush_interval_s=flush_interval_s) as recorder):
         log.info("recording formation/%s/** to %s", fleet, path)
-        try:
-            while not shutdown.wait(1.0):
-                pass
-        finally:
-            stats = recorder.stop()
+        while not shutdown.wait(1.0):
+            pass
+    stats = recorder.stats
     log.info("finished %s: %d messages (%d kept raw as invalid)", path,
              stats.written + stats.invalid, stats.invalid)
     return 0

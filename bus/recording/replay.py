@@ -13,10 +13,14 @@ from dataclasses import dataclass
 import zenoh
 
 from bus.keys import remap_fleet
-from bus.recording import LoggedMessage
+from bus.recording.reader import LoggedMessage
 from robots.errors import FormationError
 
 __all__ = ["ReplayError", "ReplayPlan", "TopicFilter", "replay"]
+
+_BAD_KEY_EXPR = (zenoh.ZError, UnicodeEncodeError)
+"""What ``zenoh.KeyExpr`` raises for a string that is not a key expression (a lone
+surrogate cannot even be encoded to pass it on)."""
 
 
 class ReplayError(FormationError, ValueError):
@@ -31,7 +35,7 @@ class TopicFilter:
         for p in patterns:
             try:
                 self._patterns.append(zenoh.KeyExpr(p))
-            except Exception as exc:  # zenoh raises ZError for a malformed key expression
+            except _BAD_KEY_EXPR as exc:
                 raise ReplayError(f"--topics {p!r}: not a valid key expression: {exc}") from None
 
     def __call__(self, topic: str) -> bool:
@@ -39,7 +43,7 @@ class TopicFilter:
             return True
         try:
             key = zenoh.KeyExpr(topic)
-        except Exception:
+        except _BAD_KEY_EXPR:
             return False
         return any(p.intersects(key) for p in self._patterns)
 

@@ -1,0 +1,53 @@
+"""MCAP recordings by the project's contract, and everything that writes, reads, checks,
+copies or plays one back (floor 2, above the rest of ``bus``).
+
+One channel per key, JSON messages with jsonschema schemas generated from the pydantic
+models, zstd chunks. ``sequence`` is the message's ``seq``, ``publish_time`` its
+``stamp_ns`` and ``log_time`` the instant the recorder received it. The scenario of the
+run goes into the file both as a message on the fleet's scenario key and as a metadata
+record.
+
+* ``writer``: ``LogWriter``, the file's names (profile, metadata keys).
+* ``reader``: ``LogReader``, front to back, tolerating a file cut short or damaged.
+* ``integrity``: whether a file is whole (magic, header, footer, summary and chunk
+  checks) and how a read of it ended.
+* ``copier``: ``LogCopier``, what ``repair`` and ``export`` copy with.
+* ``recorder``: the recorder process (zenoh to MCAP); ``replay``: a recording's
+  messages on schedule. Import these two by module: they need zenoh, the rest does not.
+"""
+
+from bus.recording.copier import LogCopier
+from bus.recording.integrity import (
+    MCAP_MAGIC,
+    MCAP_READ_ERRORS,
+    LogStatus,
+    TrustedSummary,
+    check_log_start,
+    trusted_summary,
+)
+from bus.recording.reader import LoggedMessage, LogReader, message_type_for_topic
+from bus.recording.writer import (
+    INVALID_METADATA_KEY,
+    PROFILE,
+    SCENARIO_METADATA,
+    LogWriter,
+    default_log_path,
+)
+
+__all__ = [
+    "INVALID_METADATA_KEY",
+    "MCAP_MAGIC",
+    "MCAP_READ_ERRORS",
+    "PROFILE",
+    "SCENARIO_METADATA",
+    "LogCopier",
+    "LogReader",
+    "LogStatus",
+    "LogWriter",
+    "LoggedMessage",
+    "TrustedSummary",
+    "check_log_start",
+    "default_log_path",
+    "message_type_for_topic",
+    "trusted_summary",
+]

@@ -1,0 +1,128 @@
+"""Reading a formation recording front to back, keeping everything before a cut or
+damage: messages with their channel, schemas, channels and metadata records."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.records import Channel, Footer, Metadata, Schema
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import MAGIC_SIZE, StreamReader
+from pydantic import BaseModel
+
+from bus.keys import parse_key
+from bus.messages import MESSAGE_TYPES, Message, decode, schema_name
+from bus.recording.integrity import MCAP_MAGIC, MCAP_READ_ERRORS, LogStatus, read_outcome
+from bus.recording.writer import SCENARIO_METADATA
+from robots.errors import LogError
+from robots.scenario import Scenario
+
+__all__ = ["LogReader", "LoggedMessage", "message_type_for_topic"]
+
+
+def message_type_for_topic(topic: str) -> type[Message] | None:
+    """The message model that belongs on ``topic``, or None for a key of no known kind."""
+    info = parse_key(topic)
+    return None if info is None else MESSAGE_TYPES.get(info.kind)
+
+
+@dataclass(frozen=True)
+class LoggedMessage:
+    """One message as stored: its channel topic, schema name and raw JSON bytes."""
+
+    topic: str
+    schema_name: str
+    channel_id: int
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes
+
+    def decoded(self) -> BaseModel:
+        """The message as its pydantic model (raises MessageError if it does not validate)."""
+        model = message_type_for_topic(self.topic)
+        if model is None or schema_name(model) != self.schema_name:
+            raise LogError(
+                f"topic {self.topic!r}: no formation message type for schema {self.schema_name!r}"
+            )
+        return decode(model, self.data)
+
+
+class LogReader:
+    """Reads a recording front to back, tolerating a file cut short or corrupt at the end.
+
+    Iterate ``messages()`` once; afterwards ``truncated`` tells whether the file ended
+    before its footer (a crashed writer), ``problem`` what stopped the read, and
+    ``schemas``, ``channels`` and ``metadata`` hold what was seen. Messages come in file
+    order, which for formation logs is receipt (log-time) order.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.truncated = False
+        self.problem: str | None = None
+        if not self.path.is_file():
+            raise LogError(f"{self.path}: no such file")
+        with self.path.open("rb") as f:
+            magic = f.read(MAGIC_SIZE)
+        if magic != MCAP_MAGIC:
+            raise LogError(f"{self.path}: not an MCAP file (expected MCAP magic, got {magic!r})")
+
+    def messages(self) -> Iterator[LoggedMessage]:
+        """Every complete message, in file order."""
+        footer_seen = False
+        with self.path.open("rb") as f:
+            # CRCs catch chunks damaged in place; no record can be longer than the file.
+            records = StreamReader(
+                f, validate_crcs=True, record_size_limit=max(1, self.path.stat().st_size)
+            ).records
+            try:
+                for record in records:
+                    if isinstance(record, McapMessage):
+                        channel = self.channels.get(record.channel_id)
+                        if channel is None:
+                            continue
+                        schema = self.schemas.get(channel.schema_id)
+                        yield LoggedMessage(
+                            topic=channel.topic,
+                            schema_name=schema.name if schema else "",
+                            channel_id=record.channel_id,
+                            log_time_ns=record.log_time,
+                            publish_time_ns=record.publish_time,
+                            sequence=record.sequence,
+                            data=bytes(record.data),
+                        )
+                    elif isinstance(record, Schema):
+                        self.schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        self.channels[record.id] = record
+                    elif isinstance(record, Metadata):
+                        self.metadata[record.name] = dict(record.metadata)
+                    elif isinstance(record, Footer):
+                        footer_seen = True
+            except MCAP_READ_ERRORS as exc:  # damage ends the readable part
+                self.problem = f"{type(exc).__name__}: {exc}"
+        if not footer_seen:
+            self.truncated = True
+            if self.problem is None:
+                self.problem = "file ends before its footer"
+
+    def status(self) -> tuple[LogStatus, str | None]:
+        """How the read ended (``complete``, ``truncated`` or ``corrupt``) and what stopped
+        it, once ``messages()`` has been consumed."""
+        return read_outcome(self.path, truncated=self.truncated, problem=self.problem)
+
+    def scenario(self) -> tuple[str, Scenario] | None:
+        """(fleet, scenario) from the metadata record, once ``messages()`` has been read."""
+        meta = self.metadata.get(SCENARIO_METADATA)
+        if meta is None:
+            return None
+        try:
+            return meta["fleet"], Scenario.model_validate_json(meta["scenario"])
+        except (KeyError, ValueError) as exc:
+            raise LogError(f"{self.path}: scenario metadata does not validate: {exc}") from None
