@@ -12,16 +12,21 @@ Layout, all under ``formation/<fleet>/``:
 * ``supervisor/resume/<id>`` queryable: what a restarted robot needs to rejoin
 * ``alive/<role>/<id>``   liveliness tokens (never carry samples)
 * ``alive/settle``        no token: asked about only to make a round trip through the router
+
+``parse_key`` knows every one of them, so no caller splits a key by hand.
 """
 
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import Literal
 
 __all__ = [
+    "KEY_KINDS",
     "ROOT",
     "KeyInfo",
+    "KeyKind",
     "alive_key",
     "alive_pattern",
     "command_key",
@@ -118,33 +123,62 @@ def settle_key(fleet: str) -> str:
     return f"{ROOT}/{_checked(fleet, 'fleet')}/alive/settle"
 
 
+KeyKind = Literal["state", "command", "scenario", "start", "tick", "reply", "request",
+                  "status", "resume", "alive", "settle"]
+"""What a key is for: one kind per builder above (patterns excepted)."""
+KEY_KINDS: tuple[KeyKind, ...] = (
+    "state", "command", "scenario", "start", "tick", "reply", "request", "status", "resume",
+    "alive", "settle")
+
+_ROBOT_KEYS: dict[str, KeyKind] = {"state": "state", "command": "command"}
+_CLOCK_KEYS: dict[str, KeyKind] = {"start": "start", "tick": "tick"}
+_SUPERVISOR_KEYS: dict[str, KeyKind] = {
+    "replies": "reply", "request": "request", "status": "status"}
+
+
 @dataclass(frozen=True)
 class KeyInfo:
-    """A parsed key: its fleet, its kind (``state``, ``command``, ``scenario``, ``start``,
-    ``tick``, ``alive``) and the robot or process it concerns, if any."""
+    """A parsed key: its fleet, its kind, and the robot or process it concerns, if any.
+
+    ``name`` is the robot's id for ``state``, ``command`` and ``resume`` keys and the
+    process's name for ``alive`` keys; ``role`` is the role of an ``alive`` key (``robot``,
+    ``supervisor``, ``recorder``, ...). Both are None for every other kind.
+    """
 
     fleet: str
-    kind: str
+    kind: KeyKind
     name: str | None = None
+    role: str | None = None
+
+
+def _named(fleet: str, kind: KeyKind, name: str, role: str | None = None) -> KeyInfo | None:
+    if not _NAME.fullmatch(name) or (role is not None and not _NAME.fullmatch(role)):
+        return None
+    return KeyInfo(fleet, kind, name, role)
 
 
 def parse_key(key: str) -> KeyInfo | None:
-    """The meaning of ``key``, or None when it is not one of a fleet's keys."""
+    """The meaning of ``key``, or None when it is not one of a fleet's keys (a pattern, a
+    key of no kind above, or a segment that is not a valid name)."""
     parts = key.split("/")
     if len(parts) < 3 or parts[0] != ROOT or not _NAME.fullmatch(parts[1]):
         return None
     fleet, rest = parts[1], parts[2:]
-    if len(rest) == 3 and rest[0] == "robot" and rest[2] in ("state", "command"):
-        return KeyInfo(fleet, rest[2], rest[1]) if _NAME.fullmatch(rest[1]) else None
-    if rest == ["scenario"]:
-        return KeyInfo(fleet, "scenario")
-    if len(rest) == 2 and rest[0] == "clock" and rest[1] in ("start", "tick"):
-        return KeyInfo(fleet, rest[1])
-    if len(rest) == 3 and rest[0] == "alive":
-        ok = _NAME.fullmatch(rest[1]) and _NAME.fullmatch(rest[2])
-        return KeyInfo(fleet, "alive", rest[2]) if ok else None
-    if rest == ["supervisor", "replies"]:
-        return KeyInfo(fleet, "reply")
+    match rest:
+        case ["robot", robot_id, leaf] if leaf in _ROBOT_KEYS:
+            return _named(fleet, _ROBOT_KEYS[leaf], robot_id)
+        case ["scenario"]:
+            return KeyInfo(fleet, "scenario")
+        case ["clock", leaf] if leaf in _CLOCK_KEYS:
+            return KeyInfo(fleet, _CLOCK_KEYS[leaf])
+        case ["supervisor", leaf] if leaf in _SUPERVISOR_KEYS:
+            return KeyInfo(fleet, _SUPERVISOR_KEYS[leaf])
+        case ["supervisor", "resume", robot_id]:
+            return _named(fleet, "resume", robot_id)
+        case ["alive", role, name]:
+            return _named(fleet, "alive", name, role)
+        case ["alive", "settle"]:
+            return KeyInfo(fleet, "settle")
     return None
 
 

@@ -96,13 +96,15 @@ class FleetWatcher:
         self._sub = self._session.declare_subscriber(state_pattern(fleet), self._on_state)
 
     def _on_state(self, sample: object) -> None:
+        from bus.keys import parse_key
         from bus.messages import MessageError, RobotState, decode
 
         try:
             state = decode(RobotState, sample.payload.to_bytes())  # type: ignore[attr-defined]
         except MessageError:
             return  # tests that flood the fleet with garbage watch only real states
-        if str(sample.key_expr).split("/")[-2] != state.robot_id:  # type: ignore[attr-defined]
+        key = parse_key(str(sample.key_expr))  # type: ignore[attr-defined]
+        if key is None or key.name != state.robot_id:
             return
         with self.changed:
             self.states.append(state)

@@ -706,7 +706,7 @@ def test_parse_key_of_a_random_string_returns_none_or_key_info(key: str) -> None
     info = parse_key(key)
     assert info is None or isinstance(info, KeyInfo)
     if info is not None:
-        assert info.kind in {*MESSAGE_TYPES, "alive"}
+        assert info.kind in {*MESSAGE_TYPES, *keys.KEY_KINDS}
 
 
 def _valid_name(name: str) -> bool:
@@ -745,9 +745,20 @@ def test_key_builders_raise_value_error_or_accept_only_valid_names(
         except ValueError:
             continue
         assert all(_valid_name(a) for a in args), (builder.__name__, args, key)
-        assert parse_key(key) in (None, *[KeyInfo(fleet, k, n) for k, n in [
-            ("state", robot), ("command", robot), ("scenario", None), ("start", None),
-            ("tick", None), ("reply", None), ("alive", robot)]])
+        # Every key a builder makes parses back to what it was built from; patterns do not.
+        expected = {
+            keys.state_key: KeyInfo(fleet, "state", robot),
+            keys.command_key: KeyInfo(fleet, "command", robot),
+            keys.resume_key: KeyInfo(fleet, "resume", robot),
+            keys.scenario_key: KeyInfo(fleet, "scenario"),
+            keys.start_key: KeyInfo(fleet, "start"),
+            keys.tick_key: KeyInfo(fleet, "tick"),
+            keys.replies_key: KeyInfo(fleet, "reply"),
+            keys.request_key: KeyInfo(fleet, "request"),
+            keys.status_key: KeyInfo(fleet, "status"),
+            keys.alive_key: KeyInfo(fleet, "alive", robot, role),
+        }.get(builder)
+        assert parse_key(key) == expected, (builder.__name__, args, key)
 
 
 @pytest.mark.parametrize("builder", [state_key, command_key], ids=lambda b: b.__name__)
