@@ -59,7 +59,8 @@ from bus.recording import LogReader
 from robots.decision import decide
 from robots.fleet import build_fleet, tick_phases
 from robots.simulation import simulate
-from supervisor.offline.analysis import analyze_series, load_series
+from supervisor.offline.analysis import analyze_series
+from supervisor.offline.log_series import load_series
 
 __all__ = ["main"]
 

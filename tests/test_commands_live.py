@@ -23,7 +23,7 @@ from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_ment
 from robots.controller import relative_position
 from robots.reference import Blend
 from supervisor.live.shapes import shape_slots
-from supervisor.offline.analysis import load_series
+from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
 

@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 
 from bus.recording import LogReader
 from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
-from supervisor.offline.analysis import load_series
+from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
 

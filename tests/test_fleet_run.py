@@ -19,7 +19,7 @@ from fleet_helpers import formation, free_endpoint, processes_mentioning
 from robots.fleet import build_fleet, tick_phases
 from robots.scenario import load_scenario
 from robots.simulation import simulate
-from supervisor.offline.analysis import load_series
+from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
 

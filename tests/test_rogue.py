@@ -37,7 +37,7 @@ from bus.messages import (
 from bus.recording import LogReader
 from bus.session import client_config
 from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
-from supervisor.offline.analysis import load_series
+from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
 

@@ -390,7 +390,9 @@ def run_fleet(opts: LaunchOptions) -> int:
 
 
 def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: TextIO) -> None:
-    from supervisor.offline.analysis import analyze_series, load_series
+    from supervisor.offline.analysis import analyze_series
+    from supervisor.offline.latency import sequence_gaps
+    from supervisor.offline.log_series import load_series
     from supervisor.offline.report import print_follower_table
 
     try:
@@ -404,10 +406,9 @@ def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: Tex
     gaps = 0
     short = 0
     for series in log.robots.values():
-        seqs = sorted(set(series.seq.tolist()))
-        if seqs:
-            gaps += (seqs[-1] - seqs[0] + 1) - len(seqs)
-            short += max(0, expected - len(seqs))
+        gaps += sequence_gaps(series.seq)
+        if received := len(set(series.seq.tolist())):
+            short += max(0, expected - received)
     cut = " (file cut short: " + str(log.problem) + ")" if log.truncated else ""
     print(f"{log.message_count} messages recorded, {gaps} lost (gaps in seq), "
           f"{short} robot states short of the {expected} per robot a full run has{cut}",

@@ -1,6 +1,9 @@
 """Offline analysis of a formation recording: formation error figures per follower,
 and what the network cost (``supervisor.offline.latency``) and what sampling and the network
-cost against the ideal system (``supervisor.offline.ideal``)."""
+cost against the ideal system (``supervisor.offline.ideal``).
+
+Pure: it takes a ``LoadedLog`` (``supervisor.offline.log_series.load_series`` reads one).
+"""
 
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ from pydantic import BaseModel
 
 from supervisor.offline.ideal import IdealComparison, against_ideal
 from supervisor.offline.latency import AgeReport, TopicReport, age_report, topic_report
-from supervisor.offline.log_series import LoadedLog, RobotSeries, load_series
+from supervisor.offline.series import LoadedLog, RobotSeries
 
 __all__ = [
     "SETTLE_BAND_M",
@@ -21,7 +24,6 @@ __all__ = [
     "LoadedLog",
     "RobotSeries",
     "analyze_series",
-    "load_series",
     "settle_time_s",
 ]
 
@@ -71,7 +73,8 @@ def settle_time_s(time_s: Array, error_m: Array, band_m: float = SETTLE_BAND_M) 
 def analyze_series(
     path: str | Path, log: LoadedLog, *, ideal: bool = False
 ) -> AnalysisReport:
-    """Every figure of a loaded log; ``ideal`` adds the comparison with a re-simulation."""
+    """Every figure of a loaded log; ``ideal`` adds the comparison with a re-simulation.
+    ``path`` only names the log in the report."""
     comparison = against_ideal(log) if ideal else None
     followers = []
     for rid in sorted(log.robots):

@@ -5,7 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from supervisor.offline.analysis import analyze_series, load_series
+from supervisor.offline.analysis import analyze_series
+from supervisor.offline.log_series import load_series
 from supervisor.offline.progress import Progress
 from supervisor.offline.report import print_follower_table, print_network_tables
 
@@ -16,9 +17,8 @@ def run_analyze(
     log_path: Path, *, json_out: Path | None = None, plots_dir: Path | None = None,
     against_ideal: bool = False,
 ) -> int:
-    bar = Progress(f"reading {log_path}", unit=" msgs")
-    log = load_series(log_path, progress=lambda n: bar.update(n, n))
-    bar.close()
+    with Progress(f"reading {log_path}", unit=" msgs") as bar:
+        log = load_series(log_path, progress=lambda n: bar.update(n, n))
     report = analyze_series(log_path, log, ideal=against_ideal)
     if log.truncated:
         print(f"warning: {log_path} was cut short ({log.problem}); "

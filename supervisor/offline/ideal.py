@@ -15,7 +15,7 @@ from pydantic import BaseModel
 from bus.messages import FormationCommand
 from robots.scenario import CommandConfig, Scenario
 from robots.simulation import Trace, simulate
-from supervisor.offline.log_series import LoadedLog
+from supervisor.offline.series import LoadedLog
 
 __all__ = ["IdealComparison", "against_ideal", "ideal_scenario"]
 

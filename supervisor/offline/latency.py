@@ -13,9 +13,11 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel
 
-from supervisor.offline.log_series import RobotSeries, TopicSeries
+from supervisor.offline.series import RobotSeries, TopicSeries
 
-__all__ = ["AgeBin", "AgeReport", "TopicReport", "age_report", "topic_report"]
+__all__ = [
+    "AgeBin", "AgeReport", "TopicReport", "age_report", "leader_age_ms", "sequence_gaps",
+    "topic_report"]
 
 
 class TopicReport(BaseModel):
@@ -53,7 +55,10 @@ class AgeReport(BaseModel):
     bins: list[AgeBin]
 
 
-def _lost(sequence: NDArray[np.int64]) -> int:
+def sequence_gaps(sequence: NDArray[np.int64]) -> int:
+    """How many sequence numbers are missing between the lowest and the highest of
+    ``sequence`` (shape ``(n,)``, in any order, repeats counted once): the messages lost
+    on the way. 0 for an empty array."""
     if sequence.size == 0:
         return 0
     unique = np.unique(sequence)
@@ -70,7 +75,7 @@ def topic_report(series: TopicSeries) -> TopicReport:
         schema_name=series.schema_name,
         count=int(series.log_time_ns.size),
         rate_hz=None if span_ns <= 0 else (series.log_time_ns.size - 1) / (span_ns / 1e9),
-        lost=_lost(series.sequence),
+        lost=sequence_gaps(series.sequence),
         latency_ms_p50=float(p50),
         latency_ms_p90=float(p90),
         latency_ms_p99=float(p99),

@@ -1,114 +1,106 @@
-"""A recording read into per-robot and per-topic numpy arrays, for every analysis.
+"""A recording read into ``supervisor.offline.series`` arrays, for every analysis.
 
-Reads any formation recording (simulated or live). Robot states are decoded with the
-standard JSON parser into columns; every message's MCAP times and sequence go into
-per-topic columns. A file cut short is read up to its last complete chunk, and the
-result says so.
+Reads any formation recording (simulated or live). Robot states are parsed with the fast
+JSON parser straight into columns, along field names taken from the ``RobotState`` model
+(``loaded_state_paths`` says which, ``NOT_LOADED`` which not); every message's MCAP times
+and sequence go into per-topic columns. A file cut short is read up to its last complete
+chunk, and the result says so.
 """
 
 from __future__ import annotations
 
 import math
+import types
 from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
+from typing import Any, Union, get_args, get_origin
 
 import numpy as np
 import pydantic_core
-from numpy.typing import NDArray
+from pydantic import BaseModel
 
 from bus.keys import KeyInfo, parse_key
-from bus.messages import FormationCommand, StartMessage
-from bus.recording import LogReader
-from robots.controller import formation_error
+from bus.messages import FormationCommand, RobotState, StartMessage
+from bus.recording import LoggedMessage, LogReader
 from robots.errors import FormationError
-from robots.reference import ReferenceSample
-from robots.scenario import Scenario
+from supervisor.offline.series import LoadedLog, RobotSeries, TopicSeries, fill_true_errors
 
-__all__ = ["LoadedLog", "RobotSeries", "TopicSeries", "load_series"]
+__all__ = ["NOT_LOADED", "FieldPath", "load_series", "loaded_state_paths", "model_leaf_paths"]
 
-Array = NDArray[np.float64]
-
-
-@dataclass
-class RobotSeries:
-    """One robot's recorded states, in receipt order; arrays have one row per state.
-
-    ``pose`` ``(n, 3)`` = ``[x_m, y_m, theta_rad]``; ``error`` ``(n, 3)`` =
-    ``[ex_m, ey_m, etheta_rad]`` (NaN rows for states without a leader);
-    ``reference`` ``(n, 4)`` = ``[l_m, phi_rad, dl_mps, dphi_rad_s]``.
-    """
-
-    robot_id: str
-    topic: str
-    leader_id: str | None = None
-    sim_time_s: Array = field(default_factory=lambda: np.empty(0))
-    seq: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
-    stamp_ns: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
-    log_time_ns: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
-    pose: Array = field(default_factory=lambda: np.empty((0, 3)))
-    error: Array = field(default_factory=lambda: np.empty((0, 3)))
-    reference: Array = field(default_factory=lambda: np.empty((0, 4)))
-    leader_seq: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
-    leader_stamp_ns: NDArray[np.int64] = field(
-        default_factory=lambda: np.empty(0, dtype=np.int64)
-    )
-    modes: list[str] = field(default_factory=list)
-    leaders: list[str] = field(default_factory=list)
-    """Per state, the id of the leader it followed ("" for none)."""
-    true_error: Array = field(default_factory=lambda: np.empty((0, 3)))
-    """``(n, 3)`` errors against the leader's *recorded* pose at the same tick (not the
-    pose the controller believed, which may be stale or predicted); NaN where unknown."""
-
-    @property
-    def position_error_m(self) -> Array:
-        """|(e^x, e^y)| as the controller computed it."""
-        return np.hypot(self.error[:, 0], self.error[:, 1])
-
-    @property
-    def true_position_error_m(self) -> Array:
-        """|(e^x, e^y)| against the leader's recorded pose at the same tick, where known,
-        else the controller's own figure."""
-        if self.true_error.shape != self.error.shape:
-            return self.position_error_m
-        true = np.hypot(self.true_error[:, 0], self.true_error[:, 1])
-        return np.where(np.isnan(true), self.position_error_m, true)
+FieldPath = tuple[str, ...]
+"""A field of a message, as the names from the top model down to the leaf."""
 
 
-@dataclass
-class TopicSeries:
-    """Every message of one topic: MCAP ``log_time``, ``publish_time`` and ``sequence``,
-    one entry per message in file order (int64 ns / counts)."""
-
-    topic: str
-    schema_name: str
-    log_time_ns: NDArray[np.int64]
-    publish_time_ns: NDArray[np.int64]
-    sequence: NDArray[np.int64]
-
-
-@dataclass
-class LoadedLog:
-    """Robot series of a log, with what the reader learned about the file."""
-
-    robots: dict[str, RobotSeries]
-    topics: dict[str, TopicSeries]
-    commands: list[FormationCommand]
-    start: StartMessage | None
-    scenario: Scenario | None
-    fleet: str | None
-    message_count: int
-    invalid_messages: int
-    truncated: bool
-    problem: str | None
+def _nested_model(annotation: Any) -> type[BaseModel] | None:
+    """The model a field holds (itself, or in ``Model | None``), or None for a leaf."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    if get_origin(annotation) in (Union, types.UnionType):
+        options = [a for a in get_args(annotation) if a is not type(None)]
+        if len(options) == 1:
+            return _nested_model(options[0])
+    return None
 
 
+def model_leaf_paths(model: type[BaseModel]) -> list[FieldPath]:
+    """Every leaf field of ``model`` in declaration order, descending into fields whose
+    type is a model (or a model or None)."""
+    paths: list[FieldPath] = []
+    for name, info in model.model_fields.items():
+        nested = _nested_model(info.annotation)
+        if nested is None:
+            paths.append((name,))
+        else:
+            paths.extend((name, *leaf) for leaf in model_leaf_paths(nested))
+    return paths
+
+
+def _fields_of(name: str) -> tuple[str, ...]:
+    """The field names of the model ``RobotState.<name>`` holds, in declaration order."""
+    model = _nested_model(RobotState.model_fields[name].annotation)
+    if model is None:
+        raise TypeError(f"RobotState.{name}: expected a field holding a model")
+    return tuple(model.model_fields)
+
+
+# Where each RobotState field goes. Float columns, one row per state: sim_time_s, then
+# pose, error and reference in the order their models declare (RobotSeries.pose,
+# .error, .reference); error and reference may be null (NaN). Integer columns: seq,
+# stamp_ns, the MCAP log time, then the leader's seq and stamp_ns (-1 when null).
+# Text: mode and the leader's id ("" when null). robot_id names the series.
+_POSE = _fields_of("pose")
+_ERROR = _fields_of("error")
+_REFERENCE = _fields_of("reference")
+_LEADER_ID = "id"
+_LEADER_INTS = ("seq", "stamp_ns")  # RobotSeries.leader_seq, .leader_stamp_ns
+NOT_LOADED = ("twist", "wheels", "saturated", "rejected_messages")
+"""RobotState fields the series do not hold (every leaf beneath them)."""
+
+
+def loaded_state_paths() -> list[FieldPath]:
+    """Every RobotState field the series hold, by path."""
+    return [("robot_id",), ("seq",), ("stamp_ns",), ("sim_time_s",), ("mode",),
+            *[("pose", n) for n in _POSE], *[("error", n) for n in _ERROR],
+            *[("reference", n) for n in _REFERENCE], ("leader", _LEADER_ID),
+            *[("leader", n) for n in _LEADER_INTS]]
+
+
+_get_pose = itemgetter(*_POSE)
+_get_error = itemgetter(*_ERROR)
+_get_reference = itemgetter(*_REFERENCE)
+_get_leader_ints = itemgetter(*_LEADER_INTS)
+_NAN_ERROR = (math.nan,) * len(_ERROR)
+_NAN_REFERENCE = (math.nan,) * len(_REFERENCE)
+_NO_LEADER_INTS = (-1,) * len(_LEADER_INTS)
+_FLOATS = 1 + len(_POSE) + len(_ERROR) + len(_REFERENCE)
+_INTS = 3 + len(_LEADER_INTS)
 _I64 = 2**63
-_NAN3 = (math.nan,) * 3
-_NAN4 = (math.nan,) * 4
-_FLOATS = 11  # sim_time, pose (3), error (3), reference (4)
-_INTS = 5  # seq, stamp_ns, log_time_ns, leader seq, leader stamp_ns
+_ROW_ERRORS = (ValueError, KeyError, TypeError, OverflowError, RecursionError)
+"""What parsing a hostile state payload raises (RecursionError: nested thousands deep)."""
+_PROGRESS_EVERY = 50_000
 
 
 def _int(value: object) -> int:
@@ -118,8 +110,42 @@ def _int(value: object) -> int:
     return value
 
 
+def _floats(values: tuple[Any, ...]) -> tuple[float, ...]:
+    return tuple(map(float, values))
+
+
+@dataclass(frozen=True)
+class _StateRow:
+    floats: tuple[float, ...]
+    ints: tuple[int, ...]
+    mode: str
+    leader: str
+
+
+def _state_row(data: bytes, robot_id: str, log_time_ns: int) -> _StateRow:
+    """One state's columns; raises one of ``_ROW_ERRORS`` for a state that is not one."""
+    d = pydantic_core.from_json(data)  # json.loads, ~3x faster
+    if d["robot_id"] != robot_id:
+        raise ValueError("a state on another robot's key")
+    err, ref, lead = d.get("error"), d.get("reference"), d.get("leader")
+    head = (float(d["sim_time_s"]), *_floats(_get_pose(d["pose"])))
+    error = _NAN_ERROR if err is None else _floats(_get_error(err))
+    reference = _NAN_REFERENCE if ref is None else _floats(_get_reference(ref))
+    # One sum finds any NaN or infinity among the values that are present.
+    present = head + (error if err is not None else ()) + (reference if ref is not None else ())
+    if not math.isfinite(sum(present)):
+        raise ValueError("non-finite number")
+    leader_ints = _NO_LEADER_INTS if lead is None else tuple(map(_int, _get_leader_ints(lead)))
+    return _StateRow(
+        floats=head + error + reference,
+        ints=(_int(d["seq"]), _int(d["stamp_ns"]), log_time_ns, *leader_ints),
+        mode=str(d["mode"]),
+        leader="" if lead is None else str(lead[_LEADER_ID]),
+    )
+
+
 @dataclass
-class _Columns:
+class _StateColumns:
     """One robot's states as flat typed buffers: one ``extend`` per state, turned into
     numpy arrays without copying at the end (far cheaper than lists of lists)."""
 
@@ -130,159 +156,145 @@ class _Columns:
     leaders: list[str] = field(default_factory=list)
     leader_id: str | None = None
 
+    def append(self, row: _StateRow) -> None:
+        self.floats.extend(row.floats)
+        self.ints.extend(row.ints)
+        self.modes.append(row.mode)
+        self.leaders.append(row.leader)
+        if row.leader:
+            self.leader_id = row.leader
 
-def load_series(
-    path: str | Path, progress: Callable[[int], None] | None = None
-) -> LoadedLog:
-    """Read every robot state of the recording at ``path`` into per-robot arrays."""
-    reader = LogReader(path)
-    robots_cols: dict[str, _Columns] = {}
-    raw: dict[tuple[str, str], tuple[list[int], list[int], list[int]]] = {}
-    keys: dict[str, KeyInfo | None] = {}
-    commands: list[FormationCommand] = []
-    start: StartMessage | None = None
-    count = invalid = 0
-    isfinite = math.isfinite
-    for msg in reader.messages():
-        count += 1
-        if progress is not None and count % 50_000 == 0:
-            progress(count)
-        if not (msg.log_time_ns < _I64 and msg.publish_time_ns < _I64):
-            invalid += 1  # valid MCAP (uint64) but past any clock this project writes
-            continue
-        cols3 = raw.get((msg.topic, msg.schema_name))
-        if cols3 is None:
-            cols3 = raw[(msg.topic, msg.schema_name)] = ([], [], [])
-        cols3[0].append(msg.log_time_ns)
-        cols3[1].append(msg.publish_time_ns)
-        cols3[2].append(msg.sequence)
-        if not msg.schema_name:  # bytes the recorder kept raw because they did not validate
-            invalid += 1
-            continue
-        if msg.topic in keys:
-            info = keys[msg.topic]
-        else:
-            info = keys[msg.topic] = parse_key(msg.topic)
-        if info is not None and info.kind in ("command", "start"):
-            try:
-                decoded = msg.decoded()
-            except FormationError:
-                invalid += 1
-                continue
-            if isinstance(decoded, FormationCommand):
-                commands.append(decoded)
-            elif isinstance(decoded, StartMessage) and start is None:
-                start = decoded
-            continue
-        if info is None or info.kind != "state" or info.name is None:
-            continue
-        try:
-            d = pydantic_core.from_json(msg.data)  # json.loads, ~3x faster
-            if d["robot_id"] != info.name:
-                raise ValueError("a state on another robot's key")
-            pose = d["pose"]
-            err = d.get("error")
-            ref = d.get("reference")
-            lead = d.get("leader")
-            values = (
-                float(d["sim_time_s"]), float(pose["x_m"]), float(pose["y_m"]),
-                float(pose["theta_rad"]),
-                *(_NAN3 if err is None else (float(err["ex_m"]), float(err["ey_m"]),
-                                             float(err["etheta_rad"]))),
-                *(_NAN4 if ref is None else (float(ref["l_m"]), float(ref["phi_rad"]),
-                                             float(ref["dl_mps"]), float(ref["dphi_rad_s"]))),
-            )
-            # One sum finds any NaN or infinity among the values that are present.
-            present = values[:4] + (values[4:7] if err is not None else ()) + (
-                values[7:] if ref is not None else ())
-            if not isfinite(sum(present)):
-                raise ValueError("non-finite number")
-            ints = (_int(d["seq"]), _int(d["stamp_ns"]), msg.log_time_ns,
-                    -1 if lead is None else _int(lead["seq"]),
-                    -1 if lead is None else _int(lead["stamp_ns"]))
-            mode = str(d["mode"])
-            leader = "" if lead is None else str(lead["id"])
-        except (ValueError, KeyError, TypeError, OverflowError, RecursionError):
-            invalid += 1
-            continue
-        cols = robots_cols.get(info.name)
-        if cols is None:
-            cols = robots_cols[info.name] = _Columns(msg.topic)
-        cols.floats.extend(values)
-        cols.ints.extend(ints)
-        cols.modes.append(mode)
-        cols.leaders.append(leader)
-        if leader:
-            cols.leader_id = leader
-    robots = {}
-    for rid, cols in robots_cols.items():
-        f = np.frombuffer(cols.floats, dtype=np.float64).reshape(-1, _FLOATS)
-        n = np.frombuffer(cols.ints, dtype=np.int64).reshape(-1, _INTS)
-        robots[rid] = RobotSeries(
-            robot_id=rid,
-            topic=cols.topic,
-            leader_id=cols.leader_id,
+    def series(self, robot_id: str) -> RobotSeries:
+        f = np.frombuffer(self.floats, dtype=np.float64).reshape(-1, _FLOATS)
+        n = np.frombuffer(self.ints, dtype=np.int64).reshape(-1, _INTS)
+        pose_end = 1 + len(_POSE)
+        error_end = pose_end + len(_ERROR)
+        return RobotSeries(
+            robot_id=robot_id,
+            topic=self.topic,
+            leader_id=self.leader_id,
             sim_time_s=f[:, 0].copy(),
             seq=n[:, 0].copy(),
             stamp_ns=n[:, 1].copy(),
             log_time_ns=n[:, 2].copy(),
-            pose=f[:, 1:4].copy(),
-            error=f[:, 4:7].copy(),
-            reference=f[:, 7:11].copy(),
+            pose=f[:, 1:pose_end].copy(),
+            error=f[:, pose_end:error_end].copy(),
+            reference=f[:, error_end:].copy(),
             leader_seq=n[:, 3].copy(),
             leader_stamp_ns=n[:, 4].copy(),
-            modes=cols.modes,
-            leaders=cols.leaders,
+            modes=self.modes,
+            leaders=self.leaders,
         )
+
+
+@dataclass
+class _TopicColumns:
+    """Every message's MCAP log time, publish time and sequence on one (topic, schema)."""
+
+    log_time_ns: list[int] = field(default_factory=list)
+    publish_time_ns: list[int] = field(default_factory=list)
+    sequence: list[int] = field(default_factory=list)
+
+    def append(self, msg: LoggedMessage) -> None:
+        self.log_time_ns.append(msg.log_time_ns)
+        self.publish_time_ns.append(msg.publish_time_ns)
+        self.sequence.append(msg.sequence)
+
+    def series(self, topic: str, schema_name: str) -> TopicSeries:
+        return TopicSeries(topic, schema_name, np.asarray(self.log_time_ns, dtype=np.int64),
+                           np.asarray(self.publish_time_ns, dtype=np.int64),
+                           np.asarray(self.sequence, dtype=np.int64))
+
+
+class _Loader:
+    """What ``load_series`` gathers, one message at a time."""
+
+    def __init__(self, progress: Callable[[int], None] | None) -> None:
+        self.robots: dict[str, _StateColumns] = {}
+        self.topics: dict[tuple[str, str], _TopicColumns] = {}
+        self.commands: list[FormationCommand] = []
+        self.start: StartMessage | None = None
+        self.count = 0
+        self.invalid = 0
+        self._keys: dict[str, KeyInfo | None] = {}
+        self._progress = progress
+
+    def add(self, msg: LoggedMessage) -> None:
+        self.count += 1
+        if self._progress is not None and self.count % _PROGRESS_EVERY == 0:
+            self._progress(self.count)
+        if not (msg.log_time_ns < _I64 and msg.publish_time_ns < _I64):
+            self.invalid += 1  # valid MCAP (uint64) but past any clock this project writes
+            return
+        columns = self.topics.get((msg.topic, msg.schema_name))
+        if columns is None:
+            columns = self.topics[(msg.topic, msg.schema_name)] = _TopicColumns()
+        columns.append(msg)
+        if not msg.schema_name:  # bytes the recorder kept raw because they did not validate
+            self.invalid += 1
+            return
+        info = self._key(msg.topic)
+        if info is None:
+            return
+        if info.kind in ("command", "start"):
+            self._add_control(msg)
+        elif info.kind == "state" and info.name is not None:
+            self._add_state(msg, info.name)
+
+    def _key(self, topic: str) -> KeyInfo | None:
+        if topic in self._keys:
+            return self._keys[topic]
+        info = self._keys[topic] = parse_key(topic)
+        return info
+
+    def _add_control(self, msg: LoggedMessage) -> None:
+        try:
+            decoded = msg.decoded()
+        except FormationError:
+            self.invalid += 1
+            return
+        if isinstance(decoded, FormationCommand):
+            self.commands.append(decoded)
+        elif isinstance(decoded, StartMessage) and self.start is None:
+            self.start = decoded
+
+    def _add_state(self, msg: LoggedMessage, robot_id: str) -> None:
+        try:
+            row = _state_row(msg.data, robot_id, msg.log_time_ns)
+        except _ROW_ERRORS:
+            self.invalid += 1
+            return
+        columns = self.robots.get(robot_id)
+        if columns is None:
+            columns = self.robots[robot_id] = _StateColumns(msg.topic)
+        columns.append(row)
+
+
+def load_series(
+    path: str | Path, progress: Callable[[int], None] | None = None
+) -> LoadedLog:
+    """Read every robot state of the recording at ``path`` into per-robot arrays.
+
+    ``progress(count)`` is called every 50,000 messages read.
+    """
+    reader = LogReader(path)
+    loader = _Loader(progress)
+    for msg in reader.messages():
+        loader.add(msg)
+    robots = {rid: columns.series(rid) for rid, columns in loader.robots.items()}
     stored = reader.scenario()
     if stored is not None:
-        _add_true_errors(robots, stored[1])
-    topics = {
-        topic: TopicSeries(topic, schema, np.asarray(c[0], dtype=np.int64),
-                           np.asarray(c[1], dtype=np.int64), np.asarray(c[2], dtype=np.int64))
-        for (topic, schema), c in raw.items() if schema
-    }
+        fill_true_errors(robots, stored[1])
     return LoadedLog(
         robots=robots,
-        topics=topics,
-        commands=commands,
-        start=start,
+        topics={topic: columns.series(topic, schema)
+                for (topic, schema), columns in loader.topics.items() if schema},
+        commands=loader.commands,
+        start=loader.start,
         scenario=None if stored is None else stored[1],
         fleet=None if stored is None else stored[0],
-        message_count=count,
-        invalid_messages=invalid,
+        message_count=loader.count,
+        invalid_messages=loader.invalid,
         truncated=reader.truncated,
         problem=reader.problem,
     )
-
-
-
-
-def _add_true_errors(robots: dict[str, RobotSeries], scenario: Scenario) -> None:
-    """Fill each follower's ``true_error`` from its leader's state of the same tick."""
-    rate = scenario.control_rate_hz
-    ids = {r.id for r in scenario.robots}
-    for series in robots.values():
-        series.true_error = np.full_like(series.error, np.nan)
-        if series.leader_id is None or series.robot_id not in ids:
-            continue
-        d = scenario.robot_by_id(series.robot_id).physical(scenario.robot).lookahead_m
-        ticks = np.rint(series.sim_time_s * rate).astype(np.int64)
-        leaders = np.array(series.leaders)
-        for leader_id in set(series.leaders) - {""}:
-            lead = robots.get(leader_id)
-            if lead is None or lead.sim_time_s.size == 0:
-                continue
-            lead_ticks = np.rint(lead.sim_time_s * rate).astype(np.int64)
-            order = np.argsort(lead_ticks, kind="stable")
-            sorted_ticks = lead_ticks[order]
-            mine = np.flatnonzero(leaders == leader_id)
-            pos = np.clip(np.searchsorted(sorted_ticks, ticks[mine]), 0, sorted_ticks.size - 1)
-            found = sorted_ticks[pos] == ticks[mine]
-            rows, match = mine[found], order[pos[found]]
-            if rows.size == 0:
-                continue
-            ref = series.reference[rows]
-            reference = ReferenceSample(ref[:, 0], ref[:, 1], ref[:, 2], ref[:, 3])
-            err = formation_error(series.pose[rows], lead.pose[match], reference, d)
-            series.true_error[rows] = np.stack([err.ex_m, err.ey_m, err.etheta_rad], axis=-1)

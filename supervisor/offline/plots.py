@@ -10,7 +10,7 @@ matplotlib.use("Agg")  # files only; never needs a display
 import matplotlib.pyplot as plt
 import numpy as np
 
-from supervisor.offline.log_series import LoadedLog
+from supervisor.offline.series import LoadedLog
 
 __all__ = ["write_network_figures", "write_paper_figures"]
 

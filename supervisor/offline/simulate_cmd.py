@@ -9,7 +9,8 @@ from pathlib import Path
 from bus.recording import default_log_path
 from robots.scenario import load_scenario
 from robots.simulation import simulate
-from supervisor.offline.analysis import analyze_series, load_series
+from supervisor.offline.analysis import analyze_series
+from supervisor.offline.log_series import load_series
 from supervisor.offline.progress import Progress
 from supervisor.offline.report import print_follower_table
 from supervisor.offline.simulation_log import write_trace
@@ -30,16 +31,14 @@ def run_simulate(
     path.parent.mkdir(parents=True, exist_ok=True)
     mode = "sampled" if sampled else "continuous"
     t0 = time.monotonic()
-    bar = Progress(f"simulate {scenario.name} ({mode})", unit=" s")
-    trace = simulate(
-        scenario, sampled=sampled, duration_s=duration_s,
-        progress=lambda t, total: bar.update(t, total),
-    )
-    bar.close()
-    writing = Progress(f"writing {path}", unit=" ticks")
-    count = write_trace(path, trace, scenario, fleet,
-                        progress=lambda k, n: writing.update(k, n))
-    writing.close()
+    with Progress(f"simulate {scenario.name} ({mode})", unit=" s") as bar:
+        trace = simulate(
+            scenario, sampled=sampled, duration_s=duration_s,
+            progress=lambda t, total: bar.update(t, total),
+        )
+    with Progress(f"writing {path}", unit=" ticks") as writing:
+        count = write_trace(path, trace, scenario, fleet,
+                            progress=lambda k, n: writing.update(k, n))
     elapsed = time.monotonic() - t0
     report = analyze_series(path, load_series(path))
     print(f"simulated {scenario.name!r} ({mode}, {len(trace.robot_ids)} robots, "
