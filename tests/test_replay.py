@@ -71,6 +71,19 @@ def test_topic_filters_start_offsets_and_fleet_remaps_select_and_rename() -> Non
     assert TopicFilter([])("anything/at/all")
 
 
+@pytest.mark.parametrize("pattern", ["a/*b", "a//b", "a\ud800"],
+                         ids=["bad wildcard", "empty chunk", "lone surrogate"])
+def test_a_pattern_that_is_not_a_key_expression_is_a_replay_error(pattern: str) -> None:
+    with pytest.raises(ReplayError, match="not a valid key expression"):
+        TopicFilter([pattern])
+
+
+def test_a_topic_that_is_not_a_key_expression_passes_no_filter() -> None:
+    keep = TopicFilter(["**"])
+    assert keep("formation/a/scenario")
+    assert not keep("a//b") and not keep("a\ud800")
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [({"rate": -1.0}, "--rate"), ({"rate": float("nan")}, "--rate"),

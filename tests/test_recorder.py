@@ -1,0 +1,79 @@
+"""The recorder's lifecycle: in a ``with`` block it announces itself, records, and on the
+way out undeclares its token and subscriber and finishes its file."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from bus.keys import alive_key, alive_pattern, tick_key
+from bus.messages import TickMessage
+from bus.recording.recorder import Recorder
+from bus.session import client_config, open_session, router_config
+from fleet_helpers import free_endpoint
+
+pytestmark = pytest.mark.fleet
+
+FLEET = "rec"
+TIMEOUT_S = 10.0
+
+
+class _Token:
+    """Sees the recorder's liveliness token come and go."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+        self.appeared = threading.Event()
+        self.vanished = threading.Event()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        if str(sample.key_expr) != self.key:
+            return
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.appeared.set()
+        else:
+            self.vanished.set()
+
+
+def _wait_until(done: Callable[[], bool], timeout_s: float = TIMEOUT_S) -> bool:
+    """Whether ``done()`` came true within ``timeout_s`` (asked every 10 ms)."""
+    deadline = time.monotonic() + timeout_s
+    pause = threading.Event()
+    while not done():
+        if time.monotonic() > deadline:
+            return False
+        pause.wait(0.01)
+    return True
+
+
+def test_a_recorder_in_a_with_block_records_then_undeclares_and_finishes_its_file(
+    tmp_path: Path,
+) -> None:
+    endpoint = free_endpoint()
+    path = tmp_path / "rec.mcap"
+    token = _Token(alive_key(FLEET, "recorder", "recorder"))
+    with (open_session(router_config(endpoint)) as router,
+          router.liveliness().declare_subscriber(alive_pattern(FLEET), token),
+          open_session(client_config(endpoint)) as client):
+        with Recorder(path, FLEET, client) as recorder:
+            assert token.appeared.wait(TIMEOUT_S)
+            for k in range(3):
+                router.put(tick_key(FLEET), TickMessage(seq=k, stamp_ns=k, tick=k)
+                           .model_dump_json())
+            assert _wait_until(lambda: recorder.stats.written == 3)
+        assert token.vanished.wait(TIMEOUT_S)
+        assert recorder.stop() is recorder.stats  # a second stop is a no-op
+        router.put(tick_key(FLEET), TickMessage(seq=9, stamp_ns=9, tick=9).model_dump_json())
+    assert recorder.stats.written == 3  # nothing after the block
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == 3
+        assert [m.sequence for _, _, m in reader.iter_messages()] == [0, 1, 2]
