@@ -784,7 +784,7 @@ def test_parse_key_returns_none_for_a_key_with_an_invalid_name(key: str) -> None
     assert parse_key(key) is None
 
 
-# -- bus.replay ----------------------------------------------------------------------------
+# -- bus.recording.replay ------------------------------------------------------------------
 
 _patterns = _keys | st.sampled_from(["**", "*", "$*", "a/**/**", "a/*b", "a/$*b", "#", "?",
                                      "a\ud800", "\x00", "formation/*/robot/*/state"])
