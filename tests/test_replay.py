@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 
 from bus.keys import alive_key
 from bus.recording import LoggedMessage, LogReader
-from bus.replay import ReplayError, ReplayPlan, TopicFilter, replay
+from bus.recording.replay import ReplayError, ReplayPlan, TopicFilter, replay
 from bus.session import client_config
 from fleet_helpers import free_endpoint, wait_alive
 from robots.errors import LogError
@@ -69,6 +69,19 @@ def test_topic_filters_start_offsets_and_fleet_remaps_select_and_rename() -> Non
     later = ReplayPlan.build(msgs, start_offset_s=0.75)
     assert [m.log_time_ns for m in later.messages] == [1_000_000_000, 2_000_000_000]
     assert TopicFilter([])("anything/at/all")
+
+
+@pytest.mark.parametrize("pattern", ["a/*b", "a//b", "a\ud800"],
+                         ids=["bad wildcard", "empty chunk", "lone surrogate"])
+def test_a_pattern_that_is_not_a_key_expression_is_a_replay_error(pattern: str) -> None:
+    with pytest.raises(ReplayError, match="not a valid key expression"):
+        TopicFilter([pattern])
+
+
+def test_a_topic_that_is_not_a_key_expression_passes_no_filter() -> None:
+    keep = TopicFilter(["**"])
+    assert keep("formation/a/scenario")
+    assert not keep("a//b") and not keep("a\ud800")
 
 
 @pytest.mark.parametrize(
