@@ -113,16 +113,14 @@ def _alive_role(key: str) -> str | None:
     """The role (``robot``, ``recorder``, ``supervisor``) of a liveliness key
     ``formation/<fleet>/alive/<role>/<name>``, or None for any other key."""
     info = parse_key(key)
-    if info is None or info.kind != "alive" or info.name is None:
-        return None
-    return key.split("/")[-2]
+    return info.role if info is not None and info.kind == "alive" else None
 
 
 def _resume_robot(key: str) -> str | None:
     """The robot id of a resume query's key ``formation/<fleet>/supervisor/resume/<id>``,
     or None for any other key."""
-    prefix, _, robot_id = key.rpartition("/")
-    return robot_id if prefix.endswith("/supervisor/resume") else None
+    info = parse_key(key)
+    return info.name if info is not None and info.kind == "resume" else None
 
 
 @dataclass
