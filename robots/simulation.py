@@ -4,7 +4,10 @@ judged against.
 Two modes:
 
 * continuous: the controllers are evaluated inside every RK4 stage, so the closed loop
-  is the ideal continuous-time system of the paper's Theorem 1;
+  is the ideal continuous-time system of the paper's Theorem 1. A step is split where a
+  leader's planned twist may jump or a reference blend starts or ends, and each piece
+  sees the plans and references in force inside it (its last stage the left-hand
+  limit), so the integrator only ever meets smooth fields, whenever a change starts;
 * sampled: at every control tick each robot computes its command from its own state
   and its leader's state at that tick, and holds it for one period (integrated
   exactly). This is what the distributed lockstep mode reproduces.
@@ -12,6 +15,9 @@ Two modes:
 
 from __future__ import annotations
 
+import bisect
+import itertools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -28,6 +34,11 @@ from robots.scenario import Scenario
 __all__ = ["FleetCommand", "Trace", "simulate"]
 
 Array = NDArray[np.float64]
+_BLEND_STEP_S = 0.01
+"""Longest continuous-mode RK4 step while a reference blends. A blend's higher
+derivatives cost RK4 at a 20 ms tick about 1.4e-9 m against the closed form (measured:
+circling leader, gains (1.5, 1.2), a 5 s change of l* and phi*); at 10 ms it is 16 times
+less, below what the initial transient already costs."""
 ProgressCallback = Callable[[float, float], None]
 """``progress(sim_time_s, duration_s)``, called about once per simulated second."""
 
@@ -44,6 +55,7 @@ class FleetCommand:
     saturated: NDArray[np.bool_]
     reference: Array
     error: Array
+    reference_accel: Array
 
 
 @dataclass(frozen=True)
@@ -54,8 +66,9 @@ class Trace:
     ``time_s[k]``; ``twist[k, i]`` = ``[v_mps, omega_rad_s]`` and ``wheels[k, i]`` =
     ``[left_rad_s, right_rad_s]`` are the command applied from that instant (in
     continuous mode, the controller's output at that state); ``reference[k, i]`` =
-    ``[l_m, phi_rad, dl_mps, dphi_rad_s]`` and ``error[k, i]`` =
-    ``[ex_m, ey_m, etheta_rad]`` are NaN for robots without a leader.
+    ``[l_m, phi_rad, dl_mps, dphi_rad_s]``, ``reference_accel[k, i]`` =
+    ``[ddl_mps2, ddphi_rad_s2]`` and ``error[k, i]`` = ``[ex_m, ey_m, etheta_rad]`` are NaN
+    for robots without a leader.
     """
 
     robot_ids: tuple[str, ...]
@@ -67,6 +80,7 @@ class Trace:
     saturated: NDArray[np.bool_]
     reference: Array
     error: Array
+    reference_accel: Array
 
 
 class _Fleet:
@@ -88,10 +102,35 @@ class _Fleet:
         self.gains = (np.array([m.gains_per_s[0] for m in followers]),
                       np.array([m.gains_per_s[1] for m in followers]))
         self.lookahead = np.array([m.lookahead_m for m in followers])
+        self._blend_starts, self._blend_ends = _merged_windows(
+            [(b.t0_s, b.end_s()) for m in followers
+             for ref in (m.reference.initial, *m.reference.references)  # type: ignore[union-attr]
+             for b in (ref.length, ref.phi) if b.duration_s > 0.0])
 
-    def command(self, pose: Array, t_s: float) -> FleetCommand:
+    def breakpoints(self, until_s: float) -> Array:
+        """Sorted instants up to ``until_s`` where a plan's twist may jump or a reference
+        blend starts or ends."""
+        points: set[float] = set()
+        for _, m in self.leaders:
+            points.update(m.plan.breakpoints(until_s))
+        for m in self.followers:
+            points.update(m.reference.breakpoints())  # type: ignore[union-attr]
+        return np.array(sorted(p for p in points if p <= until_s), dtype=np.float64)
+
+    def blending(self, t_s: float) -> bool:
+        """Whether any follower's reference may be in a blend at ``t_s``."""
+        i = bisect.bisect_right(self._blend_starts, t_s) - 1
+        return i >= 0 and t_s < self._blend_ends[i]
+
+    def command(self, pose: Array, t_s: float, in_force_s: float | None = None) -> FleetCommand:
         """Every robot's command at ``t_s`` for the poses ``(n, 3)``: the terms of the law
-        for all followers at once, then down the chains in plain floats."""
+        for all followers at once, then down the chains in plain floats.
+
+        Plans and references are those in force at ``in_force_s`` (default ``t_s``),
+        evaluated at ``t_s``: an integrator stage at the end of a piece of a step takes
+        them from inside the piece.
+        """
+        when = t_s if in_force_s is None else in_force_s
         n = len(self.ids)
         v = [0.0] * n
         w = [0.0] * n
@@ -99,12 +138,14 @@ class _Fleet:
         right = [0.0] * n
         sat = [False] * n
         for i, m in self.leaders:
-            pv, pw = m.plan.twist_at(t_s)
+            pv, pw = m.plan.twist_at(when)
             v[i], w[i], left[i], right[i], sat[i] = limit_twist(pv, pw, m.geometry)
         ref = np.full((n, 4), np.nan)
+        accel = np.full((n, 2), np.nan)
         err = np.full((n, 3), np.nan)
         if self.followers:
-            samples = [m.reference.sample(t_s) for m in self.followers]  # type: ignore[union-attr]
+            samples = [m.reference.at(when).sample(t_s)  # type: ignore[union-attr]
+                       for m in self.followers]
             sample = stack_samples(samples)
             terms = law_terms(pose[self.f_idx], pose[self.l_idx], sample, self.gains,
                               self.lookahead)
@@ -119,10 +160,11 @@ class _Fleet:
             ref[self.f_idx] = np.column_stack(
                 [sample.l_m, sample.phi_rad, sample.dl_mps, sample.dphi_rad_s]
             )
+            accel[self.f_idx] = np.column_stack([sample.ddl_mps2, sample.ddphi_rad_s2])
             e = terms.error
             err[self.f_idx] = np.column_stack([e.ex_m, e.ey_m, e.etheta_rad])
         return FleetCommand(np.array(v), np.array(w), np.array(left), np.array(right),
-                            np.array(sat, dtype=bool), ref, err)
+                            np.array(sat, dtype=bool), ref, err, accel)
 
 
 def simulate(
@@ -144,7 +186,9 @@ def simulate(
     wheels = np.empty((ticks + 1, n, 2))
     saturated = np.empty((ticks + 1, n), dtype=bool)
     reference = np.empty((ticks + 1, n, 4))
+    reference_accel = np.empty((ticks + 1, n, 2))
     error = np.empty((ticks + 1, n, 3))
+    breaks = fleet.breakpoints(float(time_s[-1]))
     pose = np.stack([s.initial_pose for s in fleet.specs])
     report_every = max(1, round(1.0 / dt))
     for k in range(ticks + 1):
@@ -155,13 +199,14 @@ def simulate(
         wheels[k, :, 0], wheels[k, :, 1] = cmd.left_rad_s, cmd.right_rad_s
         saturated[k] = cmd.saturated
         reference[k] = cmd.reference
+        reference_accel[k] = cmd.reference_accel
         error[k] = cmd.error
         if k == ticks:
             break
         if sampled:
             pose = integrate_pose(pose, cmd.v_mps, cmd.omega_rad_s, dt)
         else:
-            pose = _rk4_step(fleet, pose, t, dt, cmd)
+            pose = _continuous_step(fleet, pose, t, float(time_s[k + 1]), cmd, breaks)
         if progress is not None and k % report_every == 0:
             progress(t, duration)
     if progress is not None:
@@ -176,19 +221,55 @@ def simulate(
         saturated=saturated,
         reference=reference,
         error=error,
+        reference_accel=reference_accel,
     )
 
 
-def _rk4_step(fleet: _Fleet, pose: Array, t_s: float, dt_s: float, first: FleetCommand) -> Array:
+def _continuous_step(
+    fleet: _Fleet, pose: Array, t0_s: float, t1_s: float, first: FleetCommand, breaks: Array
+) -> Array:
+    """Poses at ``t1_s`` from ``pose`` at ``t0_s``: RK4 over each piece between the
+    breakpoints inside the step, in steps of at most ``_BLEND_STEP_S`` while a reference
+    blends; ``first`` is the command at ``t0_s``."""
+    margin = 1e-9 * (t1_s - t0_s)
+    lo, hi = np.searchsorted(breaks, [t0_s + margin, t1_s - margin], side="left")
+    edges = [t0_s, *breaks[lo:hi].tolist(), t1_s]
+    for a, b in itertools.pairwise(edges):
+        steps = math.ceil((b - a) / _BLEND_STEP_S - 1e-9) if fleet.blending(0.5 * (a + b)) else 1
+        h = (b - a) / steps
+        for j in range(steps):
+            pose = _rk4_step(fleet, pose, a + j * h, h, first if a == t0_s and j == 0 else None)
+    return pose
+
+
+def _merged_windows(windows: list[tuple[float, float]]) -> tuple[list[float], list[float]]:
+    """Overlapping ``(start, end)`` windows merged: sorted starts and their ends."""
+    starts: list[float] = []
+    ends: list[float] = []
+    for t0, t1 in sorted(windows):
+        if ends and t0 <= ends[-1]:
+            ends[-1] = max(ends[-1], t1)
+        else:
+            starts.append(t0)
+            ends.append(t1)
+    return starts, ends
+
+
+def _rk4_step(
+    fleet: _Fleet, pose: Array, t_s: float, dt_s: float, first: FleetCommand | None
+) -> Array:
+    """One RK4 step over a piece with no breakpoint inside: every stage takes the plans
+    and references in force at the piece's middle."""
+    mid = t_s + 0.5 * dt_s
+
     def rate(p: Array, t: float, cmd: FleetCommand | None = None) -> Array:
-        c = cmd if cmd is not None else fleet.command(p, t)
+        c = cmd if cmd is not None else fleet.command(p, t, in_force_s=mid)
         return pose_rate(p, c.v_mps, c.omega_rad_s)
 
     k1 = rate(pose, t_s, first)
-    k2 = rate(pose + 0.5 * dt_s * k1, t_s + 0.5 * dt_s)
-    k3 = rate(pose + 0.5 * dt_s * k2, t_s + 0.5 * dt_s)
+    k2 = rate(pose + 0.5 * dt_s * k1, mid)
+    k3 = rate(pose + 0.5 * dt_s * k2, mid)
     k4 = rate(pose + dt_s * k3, t_s + dt_s)
     out = pose + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     out[:, 2] = wrap_angle(out[:, 2])
     return out
-

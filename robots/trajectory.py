@@ -58,6 +58,19 @@ class SegmentPlan:
         seg = self.segments[min(i, len(self.segments) - 1)]
         return seg.v_mps, seg.omega_rad_s
 
+    def breakpoints(self, until_s: float) -> tuple[float, ...]:
+        """Instants in [0, ``until_s``] where the planned twist may jump: the plan's start
+        and every segment boundary (of every lap, when repeating)."""
+        period = self.period_s
+        points = [0.0]
+        if period <= 0.0 or not math.isfinite(period):
+            points += [e for e in self._ends_s if e <= until_s]
+            return tuple(points)
+        laps = math.floor(until_s / period) + 1 if self.repeat else 1
+        for lap in range(laps):
+            points += [lap * period + e for e in self._ends_s if lap * period + e <= until_s]
+        return tuple(points)
+
 
 def standstill() -> SegmentPlan:
     return SegmentPlan(())

@@ -194,7 +194,14 @@ def test_a_change_scheduled_ahead_leaves_the_running_blend_alone_until_it_starts
     assert_allclose(_lengths(ahead, before), _lengths(running, before), rtol=0.0, atol=0.0)
     at_start = 0.3 + 0.2 * min_jerk(0.4)[0]
     assert_allclose(ahead.sample(4.0).l_m, at_start, rtol=1e-15)
-    assert_allclose(ahead.sample(5.0).l_m, at_start + (0.1 - at_start) * 0.5, rtol=1e-14)
+    # It starts from the running blend's rate and acceleration (MATH.md's quintic): at
+    # tau = 1/2, x = x0 + V/2 + A/8 + c3/8 + c4/16 + c5/32.
+    v0 = 0.2 * 30.0 * 0.4**2 * 0.6**2 / 10.0
+    a0 = 0.2 * 60.0 * 0.4 * 0.6 * (1.0 - 0.8) / 100.0
+    h, V, A = 0.1 - at_start, v0 * 2.0, a0 * 4.0
+    c3, c4, c5 = 10 * h - 6 * V - 1.5 * A, -15 * h + 8 * V + 1.5 * A, 6 * h - 3 * V - 0.5 * A
+    midway = at_start + V / 2 + A / 8 + c3 / 8 + c4 / 16 + c5 / 32
+    assert_allclose(ahead.sample(5.0).l_m, midway, rtol=1e-14)
     assert_allclose(ahead.sample(6.0).l_m, 0.1, rtol=1e-15)
     assert_allclose(ahead.sample(50.0).l_m, 0.1, rtol=1e-15)
 
