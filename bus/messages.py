@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from robots.decision import Decision, LeaderRef, LeaderSample, RobotMode
 from robots.errors import FormationError
+from robots.reference import ReferenceSample
 from robots.scenario import Scenario
 
 __all__ = [
@@ -92,10 +93,19 @@ class LeaderStamp(_Wire):
 
 
 class ReferenceState(_Wire):
+    """l*, phi*, their rates and their accelerations (0 in logs from before they were sent)."""
+
     l_m: Finite
     phi_rad: Finite
     dl_mps: Finite
     dphi_rad_s: Finite
+    ddl_mps2: Finite = 0.0
+    ddphi_rad_s2: Finite = 0.0
+
+    def sample(self) -> ReferenceSample:
+        """This state as the reference math takes it (``robots.reference``)."""
+        return ReferenceSample(self.l_m, self.phi_rad, self.dl_mps, self.dphi_rad_s,
+                               self.ddl_mps2, self.ddphi_rad_s2)
 
 
 class ErrorState(_Wire):
@@ -331,7 +341,8 @@ def state_fields(
                                              "stamp_ns": lead.stamp_ns},
         "reference": None if ref is None else {
             "l_m": float(ref.l_m), "phi_rad": math.remainder(float(ref.phi_rad), math.tau),
-            "dl_mps": float(ref.dl_mps), "dphi_rad_s": float(ref.dphi_rad_s)},
+            "dl_mps": float(ref.dl_mps), "dphi_rad_s": float(ref.dphi_rad_s),
+            "ddl_mps2": float(ref.ddl_mps2), "ddphi_rad_s2": float(ref.ddphi_rad_s2)},
         "error": None if err is None else {"ex_m": err[0], "ey_m": err[1],
                                            "etheta_rad": err[2]},
         "rejected_messages": rejected_messages,

@@ -16,6 +16,12 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from robots.errors import ScenarioError
+from robots.reference import (
+    WHEEL_MARGIN,
+    FormationReference,
+    ReferenceChange,
+    first_infeasible_change,
+)
 
 __all__ = [
     "CircleTrajectory",
@@ -298,9 +304,14 @@ def _one_line(text: str) -> str:
 
 
 def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
-    """Validate a decoded scenario mapping; raises ``ScenarioError`` naming the field."""
+    """Validate a decoded scenario mapping; raises ``ScenarioError`` naming the field.
+
+    A scheduled change whose blend would need more than ``WHEEL_MARGIN`` of its
+    follower's wheel limit is bad input too (a recorded scenario, decoded as a model, is
+    not checked again).
+    """
     try:
-        return Scenario.model_validate(data)
+        scenario = Scenario.model_validate(data)
     except RecursionError:
         raise ScenarioError(source, "", "nested too deeply to be a scenario") from None
     except ValidationError as exc:
@@ -309,6 +320,57 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
         if more:
             problem += f" (and {more} more problem{'s' if more > 1 else ''})"
         raise ScenarioError(source, field, problem) from None
+    _check_scheduled_changes(scenario, source)
+    return scenario
+
+
+def _check_scheduled_changes(scenario: Scenario, source: str) -> None:
+    """Each follower's scheduled changes, in start order, each judged on the blend that
+    will run from the state the earlier ones leave (``robots.reference``)."""
+    for robot in scenario.robots:
+        mine = [(i, c) for i, c in enumerate(scenario.commands) if c.robot == robot.id]
+        if not mine:
+            continue
+        phys = robot.physical(scenario.robot)
+        changes = [ReferenceChange(c.at_s, c.duration_s, c.l_m,
+                                   None if c.phi_deg is None else math.radians(c.phi_deg))
+                   for _, c in mine]
+        found = first_infeasible_change(
+            FormationReference.constant(robot.l_m, math.radians(robot.phi_deg)), changes,
+            _leader_twists(scenario, robot),
+            WHEEL_MARGIN * phys.max_wheel_speed_rad_s * phys.wheel_radius_m, 3600.0)
+        if found is not None:
+            k, need_mps, shortest = found
+            i, c = mine[k]
+            hint = "" if shortest is None else f"; a duration_s of at least {shortest:g} s would do"
+            raise ScenarioError(
+                source, f"commands[{i}].duration_s",
+                f"the change of {c.robot!r} at {c.at_s:g} s needs about "
+                f"{need_mps / phys.wheel_radius_m:.0f} rad/s at the wheels, above "
+                f"{WHEEL_MARGIN:.0%} of the {phys.max_wheel_speed_rad_s:g} rad/s limit{hint}")
+
+
+def _leader_twists(scenario: Scenario, follower: RobotConfig) -> list[tuple[float, float]]:
+    """The twists ``follower``'s leader may drive with, estimated like the live check:
+    its root's planned twists, and further down a chain those carried out to the
+    chain's reach from the root (each link's largest l* plus look-ahead)."""
+    configs = {r.id: r for r in scenario.robots}
+    reach = 0.0
+    lead = configs[str(follower.leader)]
+    while lead.leader is not None:
+        targets = [c.l_m for c in scenario.commands if c.robot == lead.id and c.l_m is not None]
+        reach += max([lead.l_m, *targets]) + lead.physical(scenario.robot).lookahead_m
+        lead = configs[lead.leader]
+    traj = lead.trajectory
+    if traj is None:
+        planned = [(0.0, 0.0)]
+    elif isinstance(traj, LineTrajectory):
+        planned = [(traj.speed_mps, 0.0)]
+    elif isinstance(traj, CircleTrajectory | FigureEightTrajectory):
+        planned = [(traj.speed_mps, traj.speed_mps / traj.radius_m)]
+    else:
+        planned = [(traj.speed_mps, 0.0), (0.0, traj.turn_rate_rad_s)]
+    return [(abs(v) + abs(w) * reach, w) for v, w in planned]
 
 
 def load_scenario(path: str | Path | None) -> Scenario:

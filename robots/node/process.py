@@ -44,11 +44,15 @@ from bus.messages import (
     stamp_encoded_state,
 )
 from bus.session import ShutdownFlag, client_config, open_session
-from robots.controller import relative_position
 from robots.decision import Pose, decide, leader_pose_at
 from robots.fleet import RobotSpec, build_fleet, tick_phases
 from robots.plant import step_pose
-from robots.reference import ReferenceChange, ReferenceSchedule
+from robots.reference import (
+    FormationReference,
+    ReferenceChange,
+    ReferenceSchedule,
+    relative_motion,
+)
 from robots.scenario import Scenario
 
 __all__ = ["RobotNode", "run_robot"]
@@ -303,22 +307,23 @@ class RobotNode:
             self._unfollow_others()
 
     def _switch_leader(self, switch: _LeaderSwitch, t_s: float) -> bool:
-        """Take the new leader; the reference starts from where this robot is relative to
-        it now and blends to the targets (or to the current values where none is given)."""
+        """Take the new leader; the reference starts from where and how this robot moves
+        relative to it now and blends to the targets (or to the current values where none
+        is given)."""
         with self.inbox.changed:
             state = self.inbox.latest.get(switch.leader)
         if state is None or self.reference is None:
             return False
         leader_pose = leader_pose_at(state.leader_sample(), t_s, True)
-        rel = relative_position(np.asarray(self.pose), np.asarray(leader_pose),
-                                self.spec.lookahead_m)
         now = self.reference.sample(t_s)
         c = switch.change
         target_l = c.l_m if c.l_m is not None else float(now.l_m)
         target_phi = c.phi_rad if c.phi_rad is not None else float(now.phi_rad)
-        self.reference = ReferenceSchedule.constant(
-            float(np.hypot(rel[0], rel[1])), float(np.arctan2(rel[1], rel[0]))
-        ).with_change(ReferenceChange(t_s, c.duration_s, target_l, target_phi))
+        here = relative_motion(self.pose, (self._v_mps, self._w_rad_s), leader_pose,
+                               (state.twist.v_mps, state.twist.omega_rad_s),
+                               self.spec.lookahead_m)
+        self.reference = ReferenceSchedule(
+            FormationReference.from_state(here, t_s, c.duration_s, target_l, target_phi))
         log.info("now following %s (was %s)", switch.leader, self.leader_id)
         self.leader_id = switch.leader
         return True
@@ -365,19 +370,24 @@ class RobotNode:
         if info is None:
             log.warning("no resume information from the supervisor; starting afresh")
             return
+        rebuilt = False  # the reference, from the last state and the commands so far
         if info.last_state is not None:
             p = info.last_state.pose
             self.pose = (p.x_m, p.y_m, p.theta_rad)
             self.seq = info.last_state.seq + 1
             ref = info.last_state.reference
             if ref is not None and self.reference is not None:
-                self.reference = ReferenceSchedule.constant(ref.l_m, ref.phi_rad)
+                rebuilt = True
+                self.reference = ReferenceSchedule.resumed(
+                    ref.sample(), info.last_state.sim_time_s,
+                    [ReferenceChange(c.start_s, c.duration_s, c.l_m, c.phi_rad)
+                     for c in info.commands])
         since = -math.inf if info.last_state is None else info.last_state.sim_time_s
         if info.leader is not None and info.leader != self.leader_id:
             self.leader_id = info.leader
             self._follow(info.leader)
             self._unfollow_others()
-        for cmd in info.commands:
+        for cmd in [] if rebuilt else info.commands:
             if cmd.start_s + cmd.duration_s > since:
                 self._apply(cmd.model_copy(update={"leader": None}))
         log.info("resumed at seq %d from pose %s", self.seq, list(self.pose))
@@ -467,6 +477,7 @@ class RobotNode:
                 if leader is None:
                     return 0 if self.shutdown.requested else 1
             v, w = self._publish(k * dt_s, leader, True, predict=False)
+            self._v_mps, self._w_rad_s = v, w
             if k < ticks:
                 self.pose = step_pose(self.pose, v, w, dt_s)
         return 0

@@ -48,6 +48,7 @@ from bus.messages import (
 )
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.fleet import build_fleet
+from robots.reference import ReferenceChange, ReferenceSchedule
 from robots.scenario import Scenario
 from supervisor.live.validation import FleetView, RequestRejectedError, RobotView, plan_request
 
@@ -224,6 +225,10 @@ class Supervisor:
                                                  state.pose.theta_rad),
                 twist=None if state is None else (state.twist.v_mps, state.twist.omega_rad_s),
                 reference=self.view.targets.get(rid),
+                schedule=None if state is None or state.reference is None
+                else ReferenceSchedule.resumed(state.reference.sample(), state.sim_time_s, [
+                    ReferenceChange(c.start_s, c.duration_s, c.l_m, c.phi_rad)
+                    for c in self.view.history.get(rid, [])]),
             )
         return FleetView(robots, self.scenario.min_separation())
 

@@ -11,12 +11,17 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-
 from bus.messages import FormationCommand, SetRequest, ShapeRequest
-from robots.angles import wrap_angle
-from robots.controller import relative_position
 from robots.errors import FormationError
+from robots.reference import (
+    WHEEL_MARGIN,
+    FormationReference,
+    ReferenceChange,
+    ReferenceSchedule,
+    relative_motion,
+    required_speed_mps,
+    shortest_duration_s,
+)
 from supervisor.live.shapes import shape_slots
 
 __all__ = [
@@ -31,8 +36,6 @@ __all__ = [
 
 MAX_DURATION_S = 600.0
 """Longest formation change accepted; anything longer is almost surely a typo."""
-WHEEL_MARGIN = 0.9
-"""Share of the wheel limit a change may plan to use; the rest is for error correction."""
 
 
 class RequestRejectedError(FormationError, ValueError):
@@ -43,7 +46,9 @@ class RequestRejectedError(FormationError, ValueError):
 class RobotView:
     """One robot as the supervisor sees it. ``pose`` = ``(x_m, y_m, theta_rad)`` and
     ``twist`` = ``(v_mps, omega_rad_s)`` from its newest state (None before any);
-    ``reference`` = ``(l_m, phi_rad)`` it is tracking, None for a robot without leader."""
+    ``reference`` = ``(l_m, phi_rad)`` it is tracking, None for a robot without leader;
+    ``schedule`` the reference it is on (rebuilt from its newest state), None to take it
+    at rest at ``reference``."""
 
     robot_id: str
     leader: str | None
@@ -53,6 +58,7 @@ class RobotView:
     pose: tuple[float, float, float] | None = None
     twist: tuple[float, float] | None = None
     reference: tuple[float, float] | None = None
+    schedule: ReferenceSchedule | None = None
 
 
 @dataclass(frozen=True)
@@ -78,30 +84,22 @@ def required_wheel_speed(
     duration_s: float,
     wheel_radius_m: float,
 ) -> float:
-    """Estimated peak wheel speed (rad/s) a follower needs for a minimum-jerk change.
+    """Estimated peak wheel speed (rad/s) a follower needs for a change from rest.
 
     The look-ahead point must move with the leader (|v_i| + |w_i| l) plus the blend's
-    own peak rates, 1.875 |delta| / T for l* and l* times that for phi*.
+    own peak rates, 1.875 |delta| / T for l* and l* times that for phi* from rest
+    (``robots.reference.required_speed_mps``).
     """
-    v_i, w_i = leader_twist
-    l0, phi0 = start
-    l1, phi1 = target
-    l_max = max(l0, l1)
-    dphi = abs(float(wrap_angle(phi1 - phi0)))
-    speed = abs(v_i) + abs(w_i) * l_max + 1.875 * (abs(l1 - l0) + l_max * dphi) / duration_s
-    return speed / wheel_radius_m
+    blend = FormationReference.constant(*start).changed(0.0, duration_s, *target)
+    return required_speed_mps(blend, [leader_twist], 0.0) / wheel_radius_m
 
 
 def _shortest_duration(
-    leader_twist: tuple[float, float], start: tuple[float, float], target: tuple[float, float],
+    leader_twist: tuple[float, float], before: FormationReference, change: ReferenceChange,
     robot: RobotView,
 ) -> float | None:
-    v_i, w_i = leader_twist
-    l_max = max(start[0], target[0])
     budget = WHEEL_MARGIN * robot.max_wheel_speed_rad_s * robot.wheel_radius_m
-    budget -= abs(v_i) + abs(w_i) * l_max
-    change = abs(target[0] - start[0]) + l_max * abs(float(wrap_angle(target[1] - start[1])))
-    return None if budget <= 0.0 else 1.875 * change / budget
+    return shortest_duration_s(before, change, [leader_twist], budget, MAX_DURATION_S)
 
 
 def _finite(name: str, value: float | None) -> None:
@@ -110,7 +108,7 @@ def _finite(name: str, value: float | None) -> None:
 
 
 def _check_set(
-    view: FleetView, req: SetRequest, *, check_cycle: bool
+    view: FleetView, req: SetRequest, start_s: float, *, check_cycle: bool
 ) -> tuple[RobotView, str, tuple[float, float], tuple[float, float]]:
     """Validate one set request; returns (robot, leader, start (l, phi), target (l, phi))."""
     if req.robot not in view.robots:
@@ -154,24 +152,36 @@ def _check_set(
             walk = view.robots[walk].leader
     current = robot.reference
     start = current
+    here = None
     if req.leader is not None and req.leader != robot.leader:
         lead = view.robots[req.leader]
         if robot.pose is None or lead.pose is None:
             raise RequestRejectedError(
                 f"leader {req.leader!r}: no state yet from {req.robot!r} or its new leader"
             )
-        rel = relative_position(np.array(robot.pose), np.array(lead.pose), robot.lookahead_m)
-        start = (float(np.hypot(rel[0], rel[1])), float(np.arctan2(rel[1], rel[0])))
+        here = relative_motion(robot.pose, robot.twist or (0.0, 0.0), lead.pose,
+                               lead.twist or (0.0, 0.0), robot.lookahead_m)
+        start = (float(here.l_m), float(here.phi_rad))
     if start is None or current is None:
         raise RequestRejectedError(f"robot {req.robot!r}: no state from it yet; try again shortly")
     target = (req.l_m if req.l_m is not None else current[0],
               req.phi_rad if req.phi_rad is not None else current[1])
+    # The blend that will actually run: from the relative motion taken over at a leader
+    # change, else from the state the robot's reference will be in at the start.
+    if here is not None:
+        before = FormationReference.from_state(here, start_s, req.duration_s, *target)
+        change = ReferenceChange(start_s, req.duration_s, *target)
+    else:
+        before = (robot.schedule.at(start_s) if robot.schedule is not None
+                  else FormationReference.constant(*start))
+        change = ReferenceChange(start_s, req.duration_s, req.l_m, req.phi_rad)
+    after = before.changed(start_s, req.duration_s, change.l_m, change.phi_rad)
     lead_twist = view.robots[leader].twist or (0.0, 0.0)
-    need = required_wheel_speed(lead_twist, start, target, req.duration_s, robot.wheel_radius_m)
+    need = required_speed_mps(after, [lead_twist], start_s) / robot.wheel_radius_m
     if need > WHEEL_MARGIN * robot.max_wheel_speed_rad_s:
-        shortest = _shortest_duration(lead_twist, start, target, robot)
-        hint = (f"; a duration_s of at least {math.ceil(shortest * 10) / 10:g} s would do"
-                if shortest is not None and math.isfinite(shortest * 10) else "")
+        shortest = _shortest_duration(lead_twist, before, change, robot)
+        hint = (f"; a duration_s of at least {shortest:g} s would do"
+                if shortest is not None else "")
         raise RequestRejectedError(
             f"robot {req.robot!r}: the change needs about {need:.0f} rad/s at the wheels, above "
             f"{WHEEL_MARGIN:.0%} of the {robot.max_wheel_speed_rad_s:g} rad/s limit{hint}"
@@ -192,11 +202,11 @@ def plan_request(
     the whole request has been validated.
     """
     if isinstance(request, SetRequest):
-        checked = [(request, _check_set(view, request, check_cycle=True)[0])]
+        checked = [(request, _check_set(view, request, start_s, check_cycle=True)[0])]
     else:
         # shape_slots builds a tree under the root (each slot follows the root or an
         # earlier slot), so the new topology has no cycle whatever the old one was.
-        checked = [(s, _check_set(view, s, check_cycle=False)[0])
+        checked = [(s, _check_set(view, s, start_s, check_cycle=False)[0])
                    for s in _shape_sets(view, request)]
     commands = []
     for s, robot in checked:

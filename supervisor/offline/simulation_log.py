@@ -64,6 +64,7 @@ def write_trace(
     wheels = trace.wheels.tolist()
     saturated = trace.saturated.tolist()
     reference = trace.reference.tolist()
+    reference_accel = trace.reference_accel.tolist()
     error = trace.error.tolist()
     times = trace.time_s.tolist()
     leaders = [None if lid is None else (lid, index[lid]) for lid in trace.leader_ids]
@@ -83,7 +84,8 @@ def write_trace(
                 decision = Decision(
                     "leading" if lead is None else "tracking", tw[0], tw[1], wh[0], wh[1],
                     saturated[k][i],
-                    reference=None if lead is None else ReferenceSample(*ref),
+                    reference=None if lead is None else ReferenceSample(*ref,
+                                                                        *reference_accel[k][i]),
                     error=None if lead is None else (err[0], err[1], err[2]),
                 )
                 fields = state_fields(rid, k, stamp, times[k], p, decision)
