@@ -15,7 +15,6 @@ Two modes:
 
 from __future__ import annotations
 
-import bisect
 import itertools
 import math
 from collections.abc import Callable
@@ -34,11 +33,12 @@ from robots.scenario import Scenario
 __all__ = ["FleetCommand", "Trace", "simulate"]
 
 Array = NDArray[np.float64]
-_BLEND_STEP_S = 0.01
-"""Longest continuous-mode RK4 step while a reference blends. A blend's higher
-derivatives cost RK4 at a 20 ms tick about 1.4e-9 m against the closed form (measured:
-circling leader, gains (1.5, 1.2), a 5 s change of l* and phi*); at 10 ms it is 16 times
-less, below what the initial transient already costs."""
+STEPS_PER_BLEND = 1000
+"""Continuous mode: RK4 steps per blend duration while a reference blends. RK4's error
+on a quintic depends on the step as a share of the blend (its fifth derivative goes as
+1/T^5): at a 20 ms tick a 5 s change of l* and phi* behind a circling leader costs about
+1.4e-9 m against the closed form; at T/1000 it stays below what the initial transient
+costs, 4e-10 m (measured)."""
 ProgressCallback = Callable[[float, float], None]
 """``progress(sim_time_s, duration_s)``, called about once per simulated second."""
 
@@ -102,25 +102,26 @@ class _Fleet:
         self.gains = (np.array([m.gains_per_s[0] for m in followers]),
                       np.array([m.gains_per_s[1] for m in followers]))
         self.lookahead = np.array([m.lookahead_m for m in followers])
-        self._blend_starts, self._blend_ends = _merged_windows(
-            [(b.t0_s, b.end_s()) for m in followers
-             for ref in (m.reference.initial, *m.reference.references)  # type: ignore[union-attr]
-             for b in (ref.length, ref.phi) if b.duration_s > 0.0])
+        self.schedules = [m.reference for m in followers if m.reference is not None]
+        self.blends = sorted({(b.t0_s, b.end_s()) for sch in self.schedules
+                              for ref in (sch.initial, *sch.references)
+                              for b in (ref.length, ref.phi) if b.duration_s > 0.0})
 
-    def breakpoints(self, until_s: float) -> Array:
-        """Sorted instants up to ``until_s`` where a plan's twist may jump or a reference
-        blend starts or ends."""
-        points: set[float] = set()
+    def integration_grid(self, until_s: float) -> tuple[Array, Array]:
+        """The sorted instants up to ``until_s`` where a plan's twist may jump or a
+        reference blend starts or ends, and for the span from each to the next the
+        longest RK4 step there (``STEPS_PER_BLEND`` per shortest blend under way, inf
+        where none is)."""
+        points: set[float] = {0.0}
         for _, m in self.leaders:
             points.update(m.plan.breakpoints(until_s))
-        for m in self.followers:
-            points.update(m.reference.breakpoints())  # type: ignore[union-attr]
-        return np.array(sorted(p for p in points if p <= until_s), dtype=np.float64)
-
-    def blending(self, t_s: float) -> bool:
-        """Whether any follower's reference may be in a blend at ``t_s``."""
-        i = bisect.bisect_right(self._blend_starts, t_s) - 1
-        return i >= 0 and t_s < self._blend_ends[i]
+        for schedule in self.schedules:
+            points.update(schedule.breakpoints())
+        breaks = sorted(p for p in points if 0.0 <= p <= until_s)
+        mids = [0.5 * (a + b) for a, b in itertools.pairwise([*breaks, until_s + 1.0])]
+        steps = [min(((t1 - t0) / STEPS_PER_BLEND for t0, t1 in self.blends if t0 < m < t1),
+                     default=math.inf) for m in mids]
+        return np.array(breaks, dtype=np.float64), np.array(steps, dtype=np.float64)
 
     def command(self, pose: Array, t_s: float, in_force_s: float | None = None) -> FleetCommand:
         """Every robot's command at ``t_s`` for the poses ``(n, 3)``: the terms of the law
@@ -144,8 +145,7 @@ class _Fleet:
         accel = np.full((n, 2), np.nan)
         err = np.full((n, 3), np.nan)
         if self.followers:
-            samples = [m.reference.at(when).sample(t_s)  # type: ignore[union-attr]
-                       for m in self.followers]
+            samples = [schedule.at(when).sample(t_s) for schedule in self.schedules]
             sample = stack_samples(samples)
             terms = law_terms(pose[self.f_idx], pose[self.l_idx], sample, self.gains,
                               self.lookahead)
@@ -188,7 +188,7 @@ def simulate(
     reference = np.empty((ticks + 1, n, 4))
     reference_accel = np.empty((ticks + 1, n, 2))
     error = np.empty((ticks + 1, n, 3))
-    breaks = fleet.breakpoints(float(time_s[-1]))
+    grid = fleet.integration_grid(float(time_s[-1]))
     pose = np.stack([s.initial_pose for s in fleet.specs])
     report_every = max(1, round(1.0 / dt))
     for k in range(ticks + 1):
@@ -206,7 +206,7 @@ def simulate(
         if sampled:
             pose = integrate_pose(pose, cmd.v_mps, cmd.omega_rad_s, dt)
         else:
-            pose = _continuous_step(fleet, pose, t, float(time_s[k + 1]), cmd, breaks)
+            pose = _continuous_step(fleet, pose, t, float(time_s[k + 1]), cmd, grid)
         if progress is not None and k % report_every == 0:
             progress(t, duration)
     if progress is not None:
@@ -226,33 +226,23 @@ def simulate(
 
 
 def _continuous_step(
-    fleet: _Fleet, pose: Array, t0_s: float, t1_s: float, first: FleetCommand, breaks: Array
+    fleet: _Fleet, pose: Array, t0_s: float, t1_s: float, first: FleetCommand,
+    grid: tuple[Array, Array],
 ) -> Array:
     """Poses at ``t1_s`` from ``pose`` at ``t0_s``: RK4 over each piece between the
-    breakpoints inside the step, in steps of at most ``_BLEND_STEP_S`` while a reference
-    blends; ``first`` is the command at ``t0_s``."""
+    breakpoints inside the step, in steps no longer than the grid allows there;
+    ``first`` is the command at ``t0_s``."""
+    breaks, longest = grid
     margin = 1e-9 * (t1_s - t0_s)
     lo, hi = np.searchsorted(breaks, [t0_s + margin, t1_s - margin], side="left")
     edges = [t0_s, *breaks[lo:hi].tolist(), t1_s]
     for a, b in itertools.pairwise(edges):
-        steps = math.ceil((b - a) / _BLEND_STEP_S - 1e-9) if fleet.blending(0.5 * (a + b)) else 1
+        span = int(np.searchsorted(breaks, 0.5 * (a + b), side="right")) - 1
+        steps = max(1, math.ceil((b - a) / float(longest[span]) - 1e-9))
         h = (b - a) / steps
         for j in range(steps):
             pose = _rk4_step(fleet, pose, a + j * h, h, first if a == t0_s and j == 0 else None)
     return pose
-
-
-def _merged_windows(windows: list[tuple[float, float]]) -> tuple[list[float], list[float]]:
-    """Overlapping ``(start, end)`` windows merged: sorted starts and their ends."""
-    starts: list[float] = []
-    ends: list[float] = []
-    for t0, t1 in sorted(windows):
-        if ends and t0 <= ends[-1]:
-            ends[-1] = max(ends[-1], t1)
-        else:
-            starts.append(t0)
-            ends.append(t1)
-    return starts, ends
 
 
 def _rk4_step(

@@ -98,3 +98,47 @@ def test_every_shipped_scenario_simulates_without_saturating(name: str, tmp_path
     followers = [i for i, lead in enumerate(trace.leader_ids) if lead is not None]
     final = abs(trace.error[-1, followers, :2]).max()
     assert final < 1e-3
+
+
+TOO_FAST = """
+[robot]
+max_wheel_speed_rad_s = 100.0
+[[robots]]
+id = "leader"
+trajectory = {{ kind = "circle", speed_mps = 0.05, radius_m = 0.5 }}
+[[robots]]
+id = "follower"
+leader = "leader"
+[[commands]]
+at_s = 2.0
+robot = "follower"
+l_m = 0.5
+duration_s = 6.0
+[[commands]]
+at_s = 4.0
+robot = "follower"
+phi_deg = -60.0
+duration_s = {duration}
+"""
+
+
+def test_an_infeasible_scheduled_change_exits_2_naming_it_and_a_duration_that_would_pass(
+    write_scenario: Callable[[str], Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = write_scenario(TOO_FAST.format(duration=0.8))
+    assert main(["simulate", str(path), "--out", str(path.with_suffix(".mcap"))]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert f"{path}: commands[1].duration_s: the change of 'follower' at 4 s needs about" in line
+    assert "rad/s at the wheels, above 90% of the 100 rad/s limit" in line
+    assert not path.with_suffix(".mcap").exists()
+    suggested = float(line.split("at least ")[1].split(" s")[0])
+    # The suggestion passes, judged on the blend that runs from the first change's state,
+    # and the simulated run then stays within the wheel limit.
+    path = write_scenario(TOO_FAST.format(duration=suggested))
+    assert main(["simulate", str(path), "--out", str(path.with_suffix(".mcap"))]) == 0
+    from robots.scenario import load_scenario
+    from robots.simulation import simulate
+
+    trace = simulate(load_scenario(path))
+    assert not trace.saturated.any()
+    assert abs(trace.wheels).max() <= 0.9 * 100.0

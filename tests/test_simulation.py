@@ -203,3 +203,99 @@ def test_a_low_wheel_limit_saturates_and_breaks_the_closed_form() -> None:
     assert np.abs(trace.wheels).max() <= 10.0 * (1.0 + 1e-12)
     gap = _closed_form_gap(trace, "follower", PAPER_E0_M, (1.0, 1.0))
     assert gap.max() > 1e-3
+
+
+# -- formation changes without a jolt (issue 12) ------------------------------------------
+
+EXACT_M = 1e-9
+ISSUE_GAINS = (1.5, 1.2)
+
+
+def _changing(commands: list[dict[str, Any]], phi_deg: float = 120.0) -> Scenario:
+    """The issue's setup: a circling leader, gains (1.5, 1.2), changes of one follower."""
+    return Scenario.model_validate(
+        {
+            "duration_s": 20.0,
+            "robot": {**NO_LIMIT, "gains": list(ISSUE_GAINS)},
+            "robots": [
+                {"id": "leader",
+                 "trajectory": {"kind": "circle", "speed_mps": 0.05, "radius_m": 0.5}},
+                {"id": "follower", "leader": "leader", "phi_deg": phi_deg,
+                 "initial_error": {"ex_m": 0.10, "ey_m": 0.10, "etheta_deg": 30.0}},
+            ],
+            "commands": [{"robot": "follower", **c} for c in commands],
+        }
+    )
+
+
+INTERRUPTED = [
+    {"at_s": 9.0, "l_m": 0.45, "phi_deg": -150.0, "duration_s": 5.0},
+    {"at_s": 12.0, "l_m": 0.35, "phi_deg": -170.0, "duration_s": 4.0},
+]
+CHANGE_CASES = {
+    "overlapping l* and phi* changes": (INTERRUPTED, 120.0),
+    "changes starting between ticks": (
+        [{"at_s": 9.013, "l_m": 0.45, "phi_deg": -150.0, "duration_s": 5.0},
+         {"at_s": 12.0071, "l_m": 0.35, "phi_deg": -170.0, "duration_s": 4.0}], 120.0),
+    "three changes each interrupting the last": (
+        [{"at_s": 3.0, "l_m": 0.5, "phi_deg": 60.0, "duration_s": 6.0},
+         {"at_s": 5.007, "l_m": 0.25, "phi_deg": 170.0, "duration_s": 5.0},
+         {"at_s": 7.5, "l_m": 0.4, "phi_deg": -100.0, "duration_s": 4.0}], 120.0),
+    "a phi* change across 180 degrees, interrupted": (
+        [{"at_s": 4.0, "phi_deg": -170.0, "duration_s": 5.0},
+         {"at_s": 6.5, "phi_deg": 178.0, "duration_s": 3.0}], 170.0),
+    "an l* change overlapped by a phi* change": (
+        [{"at_s": 4.0, "l_m": 0.5, "duration_s": 6.0},
+         {"at_s": 6.0, "phi_deg": 60.0, "duration_s": 5.0}], 120.0),
+}
+
+
+@pytest.mark.parametrize(("commands", "phi_deg"), CHANGE_CASES.values(), ids=CHANGE_CASES.keys())
+def test_continuous_errors_stay_on_the_closed_form_within_a_nanometre_through_every_change(
+    commands: list[dict[str, Any]], phi_deg: float
+) -> None:
+    trace = simulate(_changing(commands, phi_deg))
+    assert not trace.saturated.any()
+    gap = _closed_form_gap(trace, "follower", PAPER_E0_M, ISSUE_GAINS)
+    assert np.all(gap < EXACT_M), gap
+    # Every change ran to its end: the last one's targets, at rest.
+    last = commands[-1]
+    i = trace.robot_ids.index("follower")
+    ref = trace.reference[-1, i]
+    if "l_m" in last:
+        assert_allclose(ref[0], last["l_m"], rtol=1e-12)
+    assert abs(math.remainder(ref[1] - math.radians(last["phi_deg"]), 2 * math.pi)) < 1e-12
+    assert np.all(ref[2:] == 0.0) and np.all(trace.reference_accel[-1, i] == 0.0)
+
+
+def test_the_traced_reference_keeps_its_rates_and_accelerations_through_an_interruption(
+) -> None:
+    trace = simulate(_changing(INTERRUPTED))
+    i = trace.robot_ids.index("follower")
+    dt = 0.02
+    at = round(12.0 / dt)
+    rates, accel = trace.reference[:, i, 2:], trace.reference_accel[:, i]
+    assert np.abs(rates[at - 1]).min() > 0.05  # both values were moving at the interruption
+    # Over one tick a rate moves by about its acceleration times dt, an acceleration by
+    # its jerk times dt (here under a tenth of itself); a restart from rest would drop
+    # both rates to zero.
+    most_accel = np.abs(accel[at - 1:at + 1]).max(axis=0)
+    assert np.all(np.abs(rates[at] - rates[at - 1]) <= 1.5 * dt * most_accel)
+    assert np.all(np.abs(accel[at] - accel[at - 1]) <= 0.1 * np.abs(accel[at - 1]))
+
+
+@pytest.mark.parametrize("sampled", [False, True], ids=["continuous", "sampled"])
+def test_wheel_speeds_do_not_step_when_a_change_interrupts_another(sampled: bool) -> None:
+    trace = simulate(_changing(INTERRUPTED), sampled=sampled)
+    i = trace.robot_ids.index("follower")
+    wheels = trace.wheels[:, i]
+    step = np.abs(np.diff(wheels, axis=0)).max(axis=1)  # change from tick k to k + 1
+    bend = np.abs(np.diff(wheels, 2, axis=0)).max(axis=1)
+    at = round(12.0 / 0.02)
+    near = slice(at - 2, at + 2)
+    before = slice(int(9.0 / 0.02) + 2, at - 2)  # the first blend, away from both starts
+    # A restart from rest steps the wheels by about 24 rad/s here; a full-state start
+    # changes them from tick to tick no more than the first blend already did.
+    assert step[near].max() <= step[before].max()
+    assert bend[near].max() <= bend[before].max()
+    assert step[near].max() < 0.1
