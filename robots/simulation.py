@@ -8,6 +8,7 @@ Two modes:
   leader's planned twist may jump or a reference blend starts or ends, and each piece
   sees the plans and references in force inside it (its last stage the left-hand
   limit), so the integrator only ever meets smooth fields, whenever a change starts;
+  while a reference blends, RK4 steps are at most a thousandth of the blend;
 * sampled: at every control tick each robot computes its command from its own state
   and its leader's state at that tick, and holds it for one period (integrated
   exactly). This is what the distributed lockstep mode reproduces.
@@ -33,7 +34,7 @@ from robots.scenario import Scenario
 __all__ = ["FleetCommand", "Trace", "simulate"]
 
 Array = NDArray[np.float64]
-STEPS_PER_BLEND = 1000
+_STEPS_PER_BLEND = 1000
 """Continuous mode: RK4 steps per blend duration while a reference blends. RK4's error
 on a quintic depends on the step as a share of the blend (its fifth derivative goes as
 1/T^5): at a 20 ms tick a 5 s change of l* and phi* behind a circling leader costs about
@@ -46,7 +47,8 @@ ProgressCallback = Callable[[float, float], None]
 @dataclass(frozen=True)
 class FleetCommand:
     """Commands of every robot at one instant; each field ``(n,)`` in fleet order
-    (``reference`` and ``error`` are ``(n, 4)`` and ``(n, 3)``, NaN for leaders)."""
+    (``reference``, ``error`` and ``reference_accel`` are ``(n, 4)``, ``(n, 3)`` and
+    ``(n, 2)``, laid out as in ``Trace``, NaN for leaders)."""
 
     v_mps: Array
     omega_rad_s: Array
@@ -110,7 +112,7 @@ class _Fleet:
     def integration_grid(self, until_s: float) -> tuple[Array, Array]:
         """The sorted instants up to ``until_s`` where a plan's twist may jump or a
         reference blend starts or ends, and for the span from each to the next the
-        longest RK4 step there (``STEPS_PER_BLEND`` per shortest blend under way, inf
+        longest RK4 step there (``_STEPS_PER_BLEND`` per shortest blend under way, inf
         where none is)."""
         points: set[float] = {0.0}
         for _, m in self.leaders:
@@ -119,7 +121,7 @@ class _Fleet:
             points.update(schedule.breakpoints())
         breaks = sorted(p for p in points if 0.0 <= p <= until_s)
         mids = [0.5 * (a + b) for a, b in itertools.pairwise([*breaks, until_s + 1.0])]
-        steps = [min(((t1 - t0) / STEPS_PER_BLEND for t0, t1 in self.blends if t0 < m < t1),
+        steps = [min(((t1 - t0) / _STEPS_PER_BLEND for t0, t1 in self.blends if t0 < m < t1),
                      default=math.inf) for m in mids]
         return np.array(breaks, dtype=np.float64), np.array(steps, dtype=np.float64)
 
