@@ -299,3 +299,19 @@ def test_wheel_speeds_do_not_step_when_a_change_interrupts_another(sampled: bool
     assert step[near].max() <= step[before].max()
     assert bend[near].max() <= bend[before].max()
     assert step[near].max() < 0.1
+
+
+def test_sampled_mode_applies_a_change_between_ticks_from_the_first_tick_after_its_start(
+) -> None:
+    scenario = _changing([{"at_s": 9.013, "l_m": 0.45, "duration_s": 5.0}])
+    trace = simulate(scenario, sampled=True, duration_s=10.0)
+    i = trace.robot_ids.index("follower")
+    ref = trace.reference[:, i]
+    k = round(9.0 / 0.02)
+    assert np.all(ref[: k + 1, 0] == 0.30) and np.all(ref[: k + 1, 2] == 0.0)
+    schedule = build_fleet(scenario)["follower"].reference
+    assert schedule is not None
+    for j in (k + 1, k + 2, k + 30):  # 9.02 s on: the blend as it is at each tick
+        want = schedule.sample(float(trace.time_s[j]))
+        assert ref[j, 0] == want.l_m and ref[j, 2] == want.dl_mps
+    assert ref[k + 1, 2] > 0.0
