@@ -12,7 +12,12 @@ import numpy as np
 
 from robots.controller import relative_position
 from robots.decision import LeaderSample, Pose, leader_pose_at
-from robots.reference import ReferenceChange, ReferenceSchedule
+from robots.reference import (
+    FormationReference,
+    ReferenceChange,
+    ReferenceSchedule,
+    relative_motion,
+)
 
 __all__ = [
     "FUTURE_TOLERANCE_NS",
@@ -75,19 +80,24 @@ def reference_after_switch(
     reference: ReferenceSchedule,
     change: ReferenceChange,
     t_s: float,
+    *,
+    twist: tuple[float, float],
 ) -> ReferenceSchedule:
-    """The reference of a robot at ``pose`` that takes ``leader`` as its new leader at sim
-    time ``t_s``.
+    """The reference of a robot at ``pose``, holding ``twist`` = ``(v_mps, omega_rad_s)``,
+    that takes ``leader`` as its new leader at sim time ``t_s``.
 
-    It starts from where the robot is relative to the new leader at ``t_s`` (the leader's
-    reported pose carried forward to ``t_s``), so the switch itself is no jump, and blends
-    from ``t_s`` over ``change.duration_s`` to the change's targets, or to the values of
-    ``reference`` (the schedule in force) at ``t_s`` where the change gives none. A switch
-    that happens later than due (``change.t0_s``) still blends for the whole duration.
+    It starts from where and how the robot moves relative to the new leader at ``t_s``
+    (``robots.reference.relative_motion``, the leader's reported pose carried forward to
+    ``t_s``): value, rate and acceleration, so neither the formation error nor the
+    command jumps at the switch. It blends from ``t_s`` over ``change.duration_s`` to the
+    change's targets, or to the values of ``reference`` (the schedule in force) at ``t_s``
+    where the change gives none, at rest at the end. A switch that happens later than due
+    (``change.t0_s``) still blends for the whole duration.
     """
-    l_m, phi_rad = formation_coordinates(pose, leader_pose_at(leader, t_s, True), lookahead_m)
+    here = relative_motion(pose, twist, leader_pose_at(leader, t_s, True),
+                           (leader.v_mps, leader.omega_rad_s), lookahead_m)
     now = reference.sample(t_s)
     target_l = change.l_m if change.l_m is not None else float(now.l_m)
     target_phi = change.phi_rad if change.phi_rad is not None else float(now.phi_rad)
-    return ReferenceSchedule.constant(l_m, phi_rad).with_change(
-        ReferenceChange(t_s, change.duration_s, target_l, target_phi))
+    return ReferenceSchedule(
+        FormationReference.from_state(here, t_s, change.duration_s, target_l, target_phi))

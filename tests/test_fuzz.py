@@ -589,8 +589,8 @@ def _check_plan(view: FleetView, request: SetRequest | ShapeRequest) -> None:
         return next(seqs)
 
     try:
-        commands = formation_commands(plan_request(view, requested_change(request)), 2.5, 123,
-                                      next_seq)
+        commands = formation_commands(plan_request(view, requested_change(request),
+                                                   start_s=2.5), 2.5, 123, next_seq)
     except RequestRejectedError:
         assert handed_out == [], "sequence numbers handed out for a rejected request"
         return
@@ -646,7 +646,7 @@ def test_plan_request_of_pydantic_valid_requests_raises_only_rejection(
 
 
 def _plan(request: SetRequest | ShapeRequest) -> list[FormationCommand]:
-    planned = plan_request(_chain_view(), requested_change(request))
+    planned = plan_request(_chain_view(), requested_change(request), start_s=2.5)
     return formation_commands(planned, 2.5, 123, lambda _rid: 0)
 
 

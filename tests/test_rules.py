@@ -141,7 +141,8 @@ def test_after_a_switch_the_reference_starts_from_where_the_robot_is_to_the_new_
     new_leader: Pose = (2.0, 1.0, 0.3)
     pose = _pose_at(new_leader, 0.5, -1.0, 0.04)
     ref = reference_after_switch(pose, _leader(new_leader, 4.0), 0.04, OLD,
-                                 ReferenceChange(4.0, 2.0, 0.35, 1.5), 4.0)
+                                 ReferenceChange(4.0, 2.0, 0.35, 1.5), 4.0,
+                                 twist=(0.0, 0.0))
     start = ref.sample(4.0)
     assert (float(start.l_m), float(start.phi_rad)) == pytest.approx((0.5, -1.0), abs=1e-12)
     # So the switch itself is no jump: the errors against the new leader are zero.
@@ -153,7 +154,8 @@ def test_after_a_switch_the_reference_blends_to_the_targets_over_the_duration() 
     new_leader: Pose = (0.0, 0.0, 0.0)
     pose = _pose_at(new_leader, 0.5, -1.0, 0.04)
     ref = reference_after_switch(pose, _leader(new_leader, 4.0), 0.04, OLD,
-                                 ReferenceChange(4.0, 2.0, 0.35, 1.5), 4.0)
+                                 ReferenceChange(4.0, 2.0, 0.35, 1.5), 4.0,
+                                 twist=(0.0, 0.0))
     middle = ref.sample(5.0)
     assert 0.35 < float(middle.l_m) < 0.5
     assert float(middle.dl_mps) < 0.0
@@ -167,7 +169,8 @@ def test_a_switch_without_targets_blends_to_the_values_in_force() -> None:
     new_leader: Pose = (0.0, 0.0, 0.0)
     pose = _pose_at(new_leader, 0.5, -1.0, 0.04)
     ref = reference_after_switch(pose, _leader(new_leader, 4.0), 0.04, moving,
-                                 ReferenceChange(4.0, 2.0), 4.0)
+                                 ReferenceChange(4.0, 2.0), 4.0,
+                                 twist=(0.0, 0.0))
     in_force = moving.sample(4.0)
     end = ref.sample(6.0)
     assert (float(end.l_m), float(end.phi_rad)) == pytest.approx(
@@ -178,7 +181,8 @@ def test_a_late_switch_blends_from_when_it_happens_for_the_whole_duration() -> N
     new_leader: Pose = (0.0, 0.0, 0.0)
     pose = _pose_at(new_leader, 0.5, -1.0, 0.04)
     ref = reference_after_switch(pose, _leader(new_leader, 7.0), 0.04, OLD,
-                                 ReferenceChange(4.0, 2.0, 0.35), 7.0)
+                                 ReferenceChange(4.0, 2.0, 0.35), 7.0,
+                                 twist=(0.0, 0.0))
     assert float(ref.sample(7.0).l_m) == pytest.approx(0.5, abs=1e-12)
     assert 0.35 < float(ref.sample(8.0).l_m) < 0.5
     assert float(ref.sample(9.0).l_m) == pytest.approx(0.35, abs=1e-12)
@@ -190,6 +194,7 @@ def test_a_switch_measures_against_the_new_leader_carried_forward_to_the_switch(
     at_switch = step_pose(reported, 0.1, 0.0, 0.1)
     pose = _pose_at(at_switch, 0.5, -1.0, 0.04)
     ref = reference_after_switch(pose, _leader(reported, 3.9, v_mps=0.1), 0.04, OLD,
-                                 ReferenceChange(4.0, 2.0, 0.35), 4.0)
+                                 ReferenceChange(4.0, 2.0, 0.35), 4.0,
+                                 twist=(0.0, 0.0))
     start = ref.sample(4.0)
     assert (float(start.l_m), float(start.phi_rad)) == pytest.approx((0.5, -1.0), abs=1e-12)

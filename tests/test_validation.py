@@ -47,7 +47,7 @@ def _view() -> FleetView:
 def _plan(req: SetRequest | ShapeRequest, view: FleetView | None = None
           ) -> list[FormationCommand]:
     seqs = count()
-    planned = plan_request(view or _view(), requested_change(req))
+    planned = plan_request(view or _view(), requested_change(req), start_s=5.0)
     return formation_commands(planned, 5.0, 123, lambda _rid: next(seqs))
 
 
@@ -122,17 +122,19 @@ def test_a_shape_is_all_or_nothing() -> None:
 
 def test_a_plain_follower_change_plans_plain_values_and_keeps_an_unchanged_leader() -> None:
     planned = plan_request(_view(), FollowerChange(robot="b", duration_s=4.0, l_m=0.4,
-                                                   leader="a"))
+                                                   leader="a"), start_s=5.0)
     assert planned == [PlannedChange(robot_id="b", duration_s=4.0, l_m=0.4, phi_rad=None,
                                      leader=None)]
 
 
 def test_a_plain_shape_change_plans_one_change_per_follower() -> None:
-    planned = plan_request(_view(), ShapeChange(shape="column", spacing_m=0.3, duration_s=6.0))
+    planned = plan_request(_view(), ShapeChange(shape="column", spacing_m=0.3, duration_s=6.0),
+                           start_s=5.0)
     assert [(p.robot_id, p.l_m, p.phi_rad) for p in planned] == [
         ("a", 0.3, math.pi), ("b", 0.3, math.pi)]
 
 
 def test_an_unknown_shape_is_rejected_with_the_shapes_there_are() -> None:
     with pytest.raises(RequestRejectedError, match="expected one of line, column"):
-        plan_request(_view(), ShapeChange(shape="circle", spacing_m=0.3, duration_s=6.0))
+        plan_request(_view(), ShapeChange(shape="circle", spacing_m=0.3, duration_s=6.0),
+                     start_s=5.0)

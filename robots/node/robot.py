@@ -156,19 +156,24 @@ class RobotNode:
         if info is None:
             log.warning("no resume information from the supervisor; starting afresh")
             return
+        rebuilt = False  # the reference, from the last state and the commands so far
         if info.last_state is not None:
             p = info.last_state.pose
             self.pose = (p.x_m, p.y_m, p.theta_rad)
             self.seq = info.last_state.seq + 1
             ref = info.last_state.reference
             if ref is not None and self.reference is not None:
-                self.reference = ReferenceSchedule.constant(ref.l_m, ref.phi_rad)
+                rebuilt = True
+                self.reference = ReferenceSchedule.resumed(
+                    ref.sample(), info.last_state.sim_time_s,
+                    [ReferenceChange(c.start_s, c.duration_s, c.l_m, c.phi_rad)
+                     for c in info.commands])
         since = -math.inf if info.last_state is None else info.last_state.sim_time_s
         if info.leader is not None and info.leader != self.leader_id:
             self.leader_id = info.leader
             self.feeds.follow(info.leader)
             self._unfollow_others()
-        for cmd in info.commands:
+        for cmd in [] if rebuilt else info.commands:
             if cmd.start_s + cmd.duration_s > since:
                 self._apply(cmd.model_copy(update={"leader": None}))
         log.info("resumed at seq %d from pose %s", self.seq, list(self.pose))
@@ -218,7 +223,7 @@ class RobotNode:
             return False
         self.reference = reference_after_switch(self.pose, state.leader_sample(),
                                                 self.spec.lookahead_m, self.reference,
-                                                switch.change, t_s)
+                                                switch.change, t_s, twist=self.twist)
         log.info("now following %s (was %s)", switch.leader, self.leader_id)
         self.leader_id = switch.leader
         return True

@@ -52,6 +52,7 @@ from bus.messages import (
 )
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.fleet import build_fleet
+from robots.reference import ReferenceChange, ReferenceSchedule
 from robots.scenario import Scenario, tick_count
 from supervisor.live.validation import (
     FleetView,
@@ -290,6 +291,10 @@ class Supervisor:
                                                  state.pose.theta_rad),
                 twist=None if state is None else (state.twist.v_mps, state.twist.omega_rad_s),
                 target=self.known.targets.get(rid),
+                schedule=None if state is None or state.reference is None
+                else ReferenceSchedule.resumed(state.reference.sample(), state.sim_time_s, [
+                    ReferenceChange(c.start_s, c.duration_s, c.l_m, c.phi_rad)
+                    for c in self.known.history.get(rid, [])]),
             )
         return FleetView(robots, self.scenario.effective_min_separation_m())
 
@@ -338,7 +343,8 @@ class Supervisor:
         rate = self.scenario.control_rate_hz
         start_s = math.ceil((self.sim_time_s() + COMMAND_LEAD_S) * rate - 1e-9) / rate
         try:
-            planned = plan_request(self._fleet_view(), requested_change(envelope.request))
+            planned = plan_request(self._fleet_view(), requested_change(envelope.request),
+                                   start_s=start_s)
         except RequestRejectedError as exc:
             return CommandReply(seq=self._reply_seq, stamp_ns=now_ns, accepted=False,
                                 reason=str(exc), request=envelope.request)
