@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -13,10 +14,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from bus.keys import request_key
-from bus.messages import CommandReply, RequestEnvelope, RobotState, SetRequest, decode
+from bus.keys import request_key, status_key
+from bus.messages import CommandReply, FleetStatus, RequestEnvelope, SetRequest, decode
 from bus.session import client_config
-from fleet_helpers import FleetWatcher, free_endpoint, processes_mentioning, start_fleet
+from fleet_helpers import free_endpoint, processes_mentioning, start_fleet
 from robots.scenario import CommandConfig, load_scenario
 from robots.simulation import simulate
 from supervisor.offline.log_series import load_series
@@ -51,8 +52,17 @@ CHANGES = [
 ]
 
 
-def _f1_at(t_s: float) -> Callable[[RobotState], bool]:
-    return lambda s: s.robot_id == "f1" and s.sim_time_s >= t_s
+def _wait_sim_time(session: zenoh.Session, t_s: float, timeout_s: float = 60.0) -> None:
+    """Until the supervisor's sim time is at least ``t_s``, asking its status (a round
+    trip of about a millisecond, so the wait ends within a few lockstep ticks of ``t_s``
+    however far behind a subscriber decoding every state would be on a loaded machine)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for reply in session.get(status_key("blends"), timeout=5.0):
+            if reply.ok is not None and \
+                    decode(FleetStatus, reply.ok.payload.to_bytes()).sim_time_s >= t_s:
+                return
+    raise AssertionError(f"sim time {t_s} s not reached in {timeout_s:g} s")
 
 
 def _ask(session: zenoh.Session, request: SetRequest) -> CommandReply:
@@ -71,11 +81,10 @@ def test_a_lockstep_run_with_overlapping_live_changes_equals_the_sampled_simulat
     run = start_fleet(scenario_path, record, endpoint, "--lockstep")
     accepted: list[CommandConfig] = []
     try:
-        with FleetWatcher(endpoint, "blends") as watch, \
-                zenoh.open(client_config(endpoint)) as session:
+        with zenoh.open(client_config(endpoint)) as session:
             since = 0.0
             for wait_s, robot, l_m, phi_deg, duration_s in CHANGES:
-                watch.wait_for(_f1_at(since + wait_s), timeout_s=60.0)
+                _wait_sim_time(session, since + wait_s)
                 reply = _ask(session, SetRequest(
                     robot=robot, l_m=l_m, duration_s=duration_s,
                     phi_rad=None if phi_deg is None else math.radians(phi_deg)))
