@@ -6,7 +6,8 @@ scenario, and answer queries; a robot may publish only its own state (and ask fo
 start and its own resume information); the recorder may only subscribe, the launcher
 too, besides asking for the fleet's status; an operator may only ask the supervisor.
 Everything else is denied, so a stranger on the network can neither command the fleet
-nor spoof a robot.
+nor spoof a robot. The live view for Foxglove has an identity of its own that may
+only subscribe, like the recorder: to operate from Foxglove it needs the operator's.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ class FleetIdentities:
     launcher: str
     operator: str
     robots: dict[str, str]
+    view: str = ""
+    """The live view's (``formation view``), receive-only; empty: no view."""
 
     @classmethod
     def generate(cls, robot_ids: list[str], nonce: str | None = None) -> FleetIdentities:
@@ -48,13 +51,15 @@ class FleetIdentities:
             return "a" + hashlib.sha256(f"{seed}/{name}".encode()).hexdigest()[:31]
 
         return cls(zid("supervisor"), zid("recorder"), zid("launcher"), zid("operator"),
-                   {r: zid(f"robot/{r}") for r in robot_ids})
+                   {r: zid(f"robot/{r}") for r in robot_ids}, view=zid("view"))
 
     def by_process(self) -> dict[str, str]:
         """Process name (``supervisor``, ``recorder``, ``launcher``, ``operator``,
-        ``robot-<id>``) to its zenoh id."""
+        ``view``, ``robot-<id>``) to its zenoh id."""
         out = {"supervisor": self.supervisor, "recorder": self.recorder,
                "launcher": self.launcher, "operator": self.operator}
+        if self.view:
+            out["view"] = self.view
         out.update({f"robot-{r}": z for r, z in self.robots.items()})
         return out
 
@@ -86,10 +91,13 @@ def access_control(fleet: str, ids: FleetIdentities) -> dict[str, Any]:
         {"id": "launcher", "zids": [ids.launcher]},
         {"id": "operator", "zids": [ids.operator]},
     ]
+    if ids.view:
+        subjects.append({"id": "view", "zids": [ids.view]})
     policies = [
         {"rules": ["member", "deliver", "supervisor-says", "supervisor-answers"],
          "subjects": ["supervisor"]},
-        {"rules": ["member", "deliver"], "subjects": ["recorder"]},
+        {"rules": ["member", "deliver"],
+         "subjects": ["recorder", *(["view"] if ids.view else [])]},
         {"rules": ["member", "deliver", "launcher-asks"], "subjects": ["launcher"]},
         {"rules": ["deliver", "operator-asks"], "subjects": ["operator"]},
     ]

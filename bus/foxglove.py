@@ -5,6 +5,10 @@ places a robot's frame ``<robot_id>`` in the frame ``world`` (z up, the plane of
 z = 0), and ``scene_update`` draws the robot in its own frame (body, wheels, heading
 arrow, name) and, for a follower, its formation target l* in its leader's frame with a
 line from where its controlled point is (l = l* − e) to where it should be.
+``FleetScene`` adds what needs the fleet's recent past: a trail of each robot's last
+seconds and each follower's link to its leader. ``state_latency`` is a state's latency
+(receipt minus stamp) as a message of its own, for the Plot panel. Export
+(``formation export --foxglove``), the live view and log playback all convert here.
 
 Both are JSON messages (``message_encoding`` ``json``) of the official Foxglove JSON
 schemas ``foxglove.FrameTransform`` and ``foxglove.SceneUpdate``, vendored unchanged in
@@ -14,30 +18,49 @@ schemas ``foxglove.FrameTransform`` and ``foxglove.SceneUpdate``, vendored uncha
 
 from __future__ import annotations
 
+import json
 import math
+from collections import deque
+from collections.abc import Callable
 from functools import cache
 from pathlib import Path
 from typing import Any
 
-from bus.keys import ROOT
+from pydantic import BaseModel
+
+from bus.keys import ROOT, state_key
 from bus.messages import RobotState
-from robots.scenario import RobotDefaults
+from robots.scenario import RobotDefaults, Scenario
 
 __all__ = [
     "FRAME_TRANSFORM",
     "SCENE_UPDATE",
+    "STATE_LATENCY",
+    "TRAIL_S",
+    "TRAIL_STEP_S",
     "WORLD_FRAME",
+    "FleetScene",
+    "StateLatency",
     "foxglove_time",
     "frame_transform",
+    "latency_topic",
+    "scenario_geometry",
     "scene_topic",
     "scene_update",
     "schema_data",
+    "state_latency",
     "transform_topic",
+    "wire_schema",
     "yaw_quaternion",
 ]
 
 FRAME_TRANSFORM = "foxglove.FrameTransform"
 SCENE_UPDATE = "foxglove.SceneUpdate"
+STATE_LATENCY = "formation.StateLatency"
+TRAIL_S = 5.0
+"""How far back a robot's trail reaches (s of state stamps)."""
+TRAIL_STEP_S = 0.1
+"""Spacing of a trail's points (s of state stamps): 50 points for the default 5 s."""
 WORLD_FRAME = "world"
 """The fixed frame every robot frame hangs from (the scenario's world frame)."""
 
@@ -53,6 +76,8 @@ _WHEEL_RGBA = (0.15, 0.15, 0.15, 1.0)
 _TARGET_RGBA = (0.10, 0.80, 0.30, 0.45)
 _POINT_RGBA = (0.10, 0.80, 0.30, 1.0)
 _TEXT_RGBA = (1.0, 1.0, 1.0, 1.0)
+_TRAIL_RGBA = (0.60, 0.60, 0.60, 0.8)
+_LINK_RGBA = (0.55, 0.55, 0.95, 0.8)
 
 
 def transform_topic(fleet: str) -> str:
@@ -65,16 +90,56 @@ def scene_topic(fleet: str) -> str:
     return f"{ROOT}/{fleet}/scene"
 
 
+def scenario_geometry(scenario: Scenario | None) -> Callable[[str], RobotDefaults]:
+    """Each robot's dimensions in ``scenario`` by id (its own overrides on the fleet's
+    defaults); an unknown id, or no scenario, gets the fleet's or the built-in defaults."""
+    fleet_default = RobotDefaults() if scenario is None else scenario.robot
+    own = {} if scenario is None else {r.id: r.physical(scenario.robot) for r in scenario.robots}
+    return lambda robot_id: own.get(robot_id, fleet_default)
+
+
+def latency_topic(fleet: str, robot_id: str) -> str:
+    """Topic of robot ``robot_id``'s ``formation.StateLatency`` messages, one per state."""
+    return state_key(fleet, robot_id).removesuffix("/state") + "/latency"
+
+
 @cache
 def schema_data(name: str) -> bytes:
-    """The official Foxglove JSON schema ``name`` (``FRAME_TRANSFORM`` or ``SCENE_UPDATE``)."""
+    """The JSON schema ``name``: the official Foxglove ``FRAME_TRANSFORM`` or
+    ``SCENE_UPDATE``, or the project's ``STATE_LATENCY``."""
+    if name == STATE_LATENCY:
+        return wire_schema(StateLatency)
     try:
         filename = _SCHEMA_FILES[name]
     except KeyError:
-        raise ValueError(
-            f"schema {name!r}: expected one of {', '.join(sorted(_SCHEMA_FILES))}"
-        ) from None
+        known = sorted([*_SCHEMA_FILES, STATE_LATENCY])
+        raise ValueError(f"schema {name!r}: expected one of {', '.join(known)}") from None
     return (_SCHEMA_DIR / filename).read_bytes()
+
+
+def wire_schema(model: type[BaseModel]) -> bytes:
+    """``model``'s JSON schema as the recordings carry it (compact JSON of pydantic's
+    ``model_json_schema``), so a channel served live matches the recorded one."""
+    return json.dumps(model.model_json_schema(), separators=(",", ":")).encode()
+
+
+class StateLatency(BaseModel):
+    """How long a robot state took from its sender to whoever received it (the live view,
+    or in a log the recorder): ``latency_ms`` = (received_ns − stamp_ns) / 1e6."""
+
+    robot_id: str
+    seq: int
+    stamp_ns: int
+    received_ns: int
+    latency_ms: float
+
+
+
+def state_latency(state: RobotState, received_ns: int) -> JsonDict:
+    """The ``formation.StateLatency`` of ``state`` received at ``received_ns`` (integer ns
+    since the Unix epoch, the clock of ``stamp_ns``)."""
+    return {"robot_id": state.robot_id, "seq": state.seq, "stamp_ns": state.stamp_ns,
+            "received_ns": received_ns, "latency_ms": (received_ns - state.stamp_ns) / 1e6}
 
 
 def foxglove_time(stamp_ns: int) -> dict[str, int]:
@@ -227,3 +292,85 @@ def scene_update(state: RobotState, geometry: RobotDefaults) -> JsonDict:
         deletions.append({"timestamp": foxglove_time(state.stamp_ns), "type": 0,
                           "id": _formation_id(state.robot_id)})
     return {"deletions": deletions, "entities": entities}
+
+
+def _line(frame_id: str, entity_id: str, stamp_ns: int, points: list[dict[str, float]],
+          colour: tuple[float, float, float, float], *, z_m: float, frame_locked: bool,
+          thickness_px: float) -> JsonDict:
+    return {
+        "timestamp": foxglove_time(stamp_ns), "frame_id": frame_id, "id": entity_id,
+        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": frame_locked, "metadata": [],
+        "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "triangles": [],
+        "texts": [], "models": [],
+        "lines": [{
+            "type": 0,  # LINE_STRIP
+            "pose": _pose(0.0, 0.0, z_m), "thickness": thickness_px, "scale_invariant": True,
+            "points": points, "color": _rgba(colour), "colors": [], "indices": [],
+        }],
+    }
+
+
+class FleetScene:
+    """Scene updates that also show the fleet's recent past, one robot state at a time.
+
+    ``update(state)`` is ``scene_update(state, geometry(state.robot_id))`` with two more
+    entities: ``<robot_id>/trail`` in ``WORLD_FRAME``, a line through the robot's axle
+    positions of the last ``trail_s`` seconds of stamps (a point every ``trail_step_s``,
+    then the current one), and, for a follower with a reference, ``<robot_id>/link`` in
+    its leader's frame, a line from the leader's axle centre to the follower's controlled
+    point l = l* − e (deleted when the reference goes). Feed states in stamp order per
+    robot; a stamp earlier than the last one seen (a seek back in a log) starts that
+    robot's trail over. ``geometry(robot_id)`` gives a robot's dimensions.
+    """
+
+    def __init__(self, geometry: Callable[[str], RobotDefaults], *, trail_s: float = TRAIL_S,
+                 trail_step_s: float = TRAIL_STEP_S) -> None:
+        if not (trail_s >= 0.0 and trail_step_s > 0.0):
+            raise ValueError(f"trail_s {trail_s!r}, trail_step_s {trail_step_s!r}: expected "
+                             "trail_s >= 0 and trail_step_s > 0")
+        self._geometry = geometry
+        self._trail_ns = round(trail_s * 1e9)
+        self._step_ns = round(trail_step_s * 1e9)
+        self._trails: dict[str, deque[tuple[int, float, float]]] = {}
+        self._last_ns: dict[str, int] = {}
+
+    def reset(self) -> None:
+        """Forget every trail (after a seek)."""
+        self._trails.clear()
+        self._last_ns.clear()
+
+    def _trail_points(self, state: RobotState) -> list[dict[str, float]]:
+        rid, now = state.robot_id, state.stamp_ns
+        trail = self._trails.setdefault(rid, deque())
+        if now < self._last_ns.get(rid, now):
+            trail.clear()
+        self._last_ns[rid] = now
+        if not trail or now - trail[-1][0] >= self._step_ns:
+            trail.append((now, state.pose.x_m, state.pose.y_m))
+        while trail and trail[0][0] < now - self._trail_ns:
+            trail.popleft()
+        points = [_vec(x, y, 0.0) for _, x, y in trail]
+        if trail[-1][0] != now:
+            points.append(_vec(state.pose.x_m, state.pose.y_m, 0.0))
+        return points
+
+    def update(self, state: RobotState) -> JsonDict:
+        """The ``foxglove.SceneUpdate`` of ``state``: see the class docstring."""
+        geometry = self._geometry(state.robot_id)
+        update = scene_update(state, geometry)
+        r = geometry.wheel_radius_m
+        update["entities"].append(_line(
+            WORLD_FRAME, f"{state.robot_id}/trail", state.stamp_ns, self._trail_points(state),
+            _TRAIL_RGBA, z_m=0.0, frame_locked=False, thickness_px=1.5))
+        link_id = f"{state.robot_id}/link"
+        if state.leader is not None and state.reference is not None and state.error is not None:
+            ref, err = state.reference, state.error
+            lx = ref.l_m * math.cos(ref.phi_rad) - err.ex_m
+            ly = ref.l_m * math.sin(ref.phi_rad) - err.ey_m
+            update["entities"].append(_line(
+                state.leader.id, link_id, state.stamp_ns, [_vec(0.0, 0.0, 0.0), _vec(lx, ly, 0.0)],
+                _LINK_RGBA, z_m=r, frame_locked=True, thickness_px=1.0))
+        elif state.leader is not None:
+            update["deletions"].append({"timestamp": foxglove_time(state.stamp_ns), "type": 0,
+                                        "id": link_id})
+        return update

@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from bus.foxglove_server import DEFAULT_ADDRESS as FOXGLOVE_ADDRESS
 from bus.session import DEFAULT_ENDPOINT, ShutdownBeforeOpenError
 from robots.errors import FormationError, ScenarioError
 
@@ -48,7 +49,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     return run_replay(args.log, rate=args.rate, loop=args.loop, topics=args.topics or [],
                       start_offset_s=args.start_offset_s, fleet=args.fleet,
-                      connect=args.connect, zenoh_config=args.zenoh_config)
+                      connect=args.connect, zenoh_config=args.zenoh_config,
+                      foxglove=args.foxglove, serve_only=args.serve_only)
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -97,6 +99,17 @@ def _cmd_supervisor(args: argparse.Namespace) -> int:
     )
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from robots.scenario import load_scenario
+    from supervisor.live.view import run_view
+
+    scenario = load_scenario(args.scenario)
+    return run_view(fleet=_fleet_of(args, scenario.name), scenario=scenario,
+                    scenario_from_wire=args.scenario is None, connect=args.connect,
+                    zenoh_config=args.zenoh_config, address=args.foxglove,
+                    operator_config=args.operator_config, receive_only=args.receive_only)
+
+
 def _cmd_record(args: argparse.Namespace) -> int:
     from bus.recorder import run_recorder
 
@@ -110,7 +123,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_fleet(LaunchOptions(
         scenario_path=args.scenario, duration_s=args.duration_s, record=args.record,
         lockstep=args.lockstep, listen=args.listen, zenoh_config=args.zenoh_config,
-        quiet=args.quiet, secure=args.secure,
+        quiet=args.quiet, secure=args.secure, foxglove=args.foxglove,
     ))
 
 
@@ -188,6 +201,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--zenoh-config", type=Path, metavar="FILE",
                        help="zenoh JSON5 config to start from (TLS, access control, ...)")
 
+    def foxglove_option(p: argparse.ArgumentParser, what: str) -> None:
+        p.add_argument("--foxglove", nargs="?", const=FOXGLOVE_ADDRESS, metavar="HOST:PORT",
+                       help=f"{what} (default {FOXGLOVE_ADDRESS})")
+
     p = sub.add_parser("run", help="launch a whole fleet: router, recorder, supervisor, robots")
     p.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (default: the paper)")
     p.add_argument("--duration-s", type=_positive_float, help="override the scenario's duration")
@@ -200,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.add_argument("--secure", action="store_true",
                    help="the router admits only this run's processes, each to its own keys")
+    foxglove_option(p, "also start a live view for Foxglove on HOST:PORT")
     network(p, connect=False)
     p.set_defaults(func=_cmd_run)
 
@@ -258,8 +276,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-offset-s", type=_any_float, default=0.0,
                    help="skip this many seconds from the start of the recording")
     p.add_argument("--fleet", help="publish under this fleet name instead of the recorded one")
+    foxglove_option(p, "serve the log to Foxglove on HOST:PORT, its playback bar driving "
+                       "the replay")
+    p.add_argument("--serve-only", action="store_true",
+                   help="with --foxglove: publish nothing on zenoh")
     network(p)
     p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser("view", help="serve a running fleet to Foxglove, live")
+    p.add_argument("scenario", nargs="?", type=Path,
+                   help="scenario TOML, for the robots' geometry (default: the one the "
+                        "supervisor publishes, else the paper)")
+    p.add_argument("--fleet", help="fleet name (default: the scenario's name)")
+    p.add_argument("--foxglove", default=FOXGLOVE_ADDRESS, metavar="HOST:PORT",
+                   help=f"where to serve (default {FOXGLOVE_ADDRESS})")
+    p.add_argument("--operator-config", type=Path, metavar="FILE",
+                   help="zenoh config for the set/shape/status services (under --secure: "
+                        "the run's operator.json5)")
+    p.add_argument("--receive-only", action="store_true",
+                   help="refuse the set/shape/status services (unless --operator-config)")
+    network(p)
+    p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("record", help="record a fleet's traffic to MCAP")
     p.add_argument("out", type=Path, metavar="OUT.mcap")
@@ -280,7 +317,7 @@ def _configure_logging(verb: str) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.verb in {"router", "robot", "supervisor", "record"}:
+    if args.verb in {"router", "robot", "supervisor", "record", "view"}:
         _configure_logging(args.verb)
     try:
         code: int = args.func(args)

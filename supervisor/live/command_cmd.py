@@ -10,14 +10,16 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Mapping
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, TextIO
 
 from bus.keys import request_key, status_key
 from bus.messages import CommandReply, FleetStatus, MessageError, decode
 from bus.session import SessionError, client_config, open_session
 
-__all__ = ["REPLY_TIMEOUT_S", "print_status", "run_command"]
+__all__ = ["OPTIONS", "REPLY_TIMEOUT_S", "ask_supervisor", "print_status", "run_command"]
 
 REPLY_TIMEOUT_S = 5.0
 
@@ -50,6 +52,26 @@ def _request(args: Any) -> dict[str, Any]:
     if args.duration_s is not None:
         req["duration_s"] = args.duration_s
     return {"request": req}
+
+
+OPTIONS = {
+    "set": ("robot", "l_m", "phi_deg", "duration_s", "leader"),
+    "shape": ("shape", "spacing_m", "duration_s", "root"),
+    "status": (),
+}
+"""The options of each action, by their argument names."""
+
+
+def ask_supervisor(action: str, options: Mapping[str, Any], *, fleet: str, connect: str,
+                   zenoh_config: Path | None) -> bytes | None:
+    """What ``formation command <action>`` with ``options`` (by the names in ``OPTIONS``;
+    one left out is not given) gets from the supervisor: its answer's bytes, or None when
+    none came within ``REPLY_TIMEOUT_S``. Raises ``SessionError`` without a router."""
+    if action == "status":
+        return _query(connect, status_key(fleet), None, zenoh_config)
+    args = SimpleNamespace(action=action, **{k: options.get(k) for k in OPTIONS[action]})
+    payload = json.dumps(_request(args)).encode()
+    return _query(connect, request_key(fleet), payload, zenoh_config)
 
 
 def print_status(status: FleetStatus, out: TextIO) -> None:

@@ -24,6 +24,7 @@ from typing import IO, TextIO
 import zenoh
 
 from bus.access import FleetIdentities, write_secure_configs
+from bus.foxglove_server import app_link, check_address, ws_url
 from bus.keys import alive_pattern, status_key
 from bus.messages import FleetStatus, MessageError, decode
 from bus.recording import default_log_path
@@ -64,6 +65,8 @@ class LaunchOptions:
     zenoh_config: Path | None = None
     quiet: bool = False
     secure: bool = False
+    foxglove: str | None = None
+    """``HOST:PORT`` of a live view for Foxglove to start as one more child, or None."""
     out: TextIO = field(default_factory=lambda: sys.stdout)
 
 
@@ -232,7 +235,7 @@ class _Fleet:
     def stop_all(self) -> None:
         """Robots and supervisor first, then the recorder (so it has everything), then the
         router."""
-        self.stop(self.by_role("robot", "supervisor"), signal.SIGTERM)
+        self.stop(self.by_role("robot", "supervisor", "view"), signal.SIGTERM)
         self.stop(self.by_role("recorder"), signal.SIGINT)
         self.stop(self.by_role("router"), signal.SIGTERM)
         for c in self.children:
@@ -264,6 +267,11 @@ def _command_lines(opts: LaunchOptions, scenario: Scenario, record: Path) -> dic
     }
     for r in scenario.robots:
         lines[f"robot-{r.id}"] = ["robot", *scen, "--id", r.id, *connect]
+    if opts.foxglove is not None:
+        lines["view"] = ["view", *scen, "--fleet", scenario.name, *connect,
+                         "--foxglove", opts.foxglove]
+        if opts.secure or scenario.secure:
+            lines["view"].append("--receive-only")
     return lines
 
 
@@ -272,6 +280,8 @@ def run_fleet(opts: LaunchOptions) -> int:
     out = opts.out
     scenario = load_scenario(opts.scenario_path)
     _check_listen(opts.listen)
+    if opts.foxglove is not None:
+        foxglove_host, foxglove_port = check_address(opts.foxglove)
     duration_s = opts.duration_s if opts.duration_s is not None else scenario.duration_s
     record = opts.record if opts.record is not None else default_log_path(scenario.name)
     record.parent.mkdir(parents=True, exist_ok=True)
@@ -298,6 +308,9 @@ def run_fleet(opts: LaunchOptions) -> int:
     if secure:
         print(f"secure: the router admits only this run's processes; operator commands need "
               f"--zenoh-config {configs['operator']}", file=out)
+    if opts.foxglove is not None:
+        print(f"foxglove: open {ws_url(foxglove_host, foxglove_port)} in Foxglove, or "
+              f"{app_link(foxglove_host, foxglove_port)}", file=out)
     status = 0
     interrupted = False
     tty = out.isatty() and not opts.quiet
@@ -349,6 +362,10 @@ def run_fleet(opts: LaunchOptions) -> int:
                     fatal = False
                     for c in failed:
                         _report_death(c, out)
+                        if c.role == "view":
+                            print("the live view is gone; the run carries on without it",
+                                  file=out)
+                            continue
                         if c.role != "robot":
                             fatal = True  # router, recorder or supervisor: the run cannot go on
                             continue

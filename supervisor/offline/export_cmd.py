@@ -22,9 +22,10 @@ from mcap.writer import CompressionType, Writer
 from bus.foxglove import (
     FRAME_TRANSFORM,
     SCENE_UPDATE,
+    FleetScene,
     frame_transform,
+    scenario_geometry,
     scene_topic,
-    scene_update,
     schema_data,
     transform_topic,
 )
@@ -55,21 +56,13 @@ def _stored_scenario(log_path: Path) -> Scenario | None:
     return None
 
 
-def _geometry_lookup(scenario: Scenario | None) -> GeometryOf:
-    fleet_default = RobotDefaults() if scenario is None else scenario.robot
-    own = {} if scenario is None else {
-        r.id: r.physical(scenario.robot) for r in scenario.robots
-    }
-    return lambda robot_id: own.get(robot_id, fleet_default)
-
-
 class _Export:
     """The output file: original channels mapped one to one, Foxglove channels per fleet."""
 
     def __init__(self, writer: Writer, reader: LogReader, geometry: GeometryOf) -> None:
         self._writer = writer
         self._reader = reader
-        self._geometry = geometry
+        self._scene = FleetScene(geometry)
         self._schema_ids: dict[int, int] = {0: 0}
         self._channel_ids: dict[int, int] = {}
         self._by_topic_schema: dict[tuple[str, str], int] = {}
@@ -145,8 +138,7 @@ class _Export:
             self.undecodable_states += 1
             return
         self._foxglove(transform_topic(info.fleet), FRAME_TRANSFORM, frame_transform(state), msg)
-        self._foxglove(scene_topic(info.fleet), SCENE_UPDATE,
-                       scene_update(state, self._geometry(state.robot_id)), msg)
+        self._foxglove(scene_topic(info.fleet), SCENE_UPDATE, self._scene.update(state), msg)
         self.transforms += 1
 
     def finish(self) -> None:
@@ -177,7 +169,7 @@ def run_export(log_path: Path, foxglove_out: Path) -> int:
         with partial.open("wb") as stream:
             writer = Writer(stream, compression=CompressionType.ZSTD)
             writer.start(profile=PROFILE, library="formation export")
-            export = _Export(writer, reader, _geometry_lookup(scenario))
+            export = _Export(writer, reader, scenario_geometry(scenario))
             for msg in reader.messages():
                 export.copy(msg)
                 export.add_foxglove(msg)

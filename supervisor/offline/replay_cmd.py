@@ -12,7 +12,7 @@ import zenoh
 
 from bus.keys import parse_key, settle_key
 from bus.recording import LogReader
-from bus.replay import ReplayPlan, replay
+from bus.replay import ReplayError, ReplayPlan, replay
 from bus.session import ShutdownFlag, client_config, open_session
 from supervisor.offline.progress import Progress
 
@@ -30,7 +30,17 @@ def _settle_key_for(plan: ReplayPlan) -> str:
 def run_replay(
     log_path: Path, *, rate: float, loop: bool, topics: Sequence[str], start_offset_s: float,
     fleet: str | None, connect: str, zenoh_config: Path | None = None,
+    foxglove: str | None = None, serve_only: bool = False,
 ) -> int:
+    if foxglove is not None:  # served to Foxglove, its playback bar driving the pace
+        from supervisor.offline.playback import run_playback
+
+        return run_playback(log_path, foxglove, rate=rate, loop=loop, topics=topics,
+                            start_offset_s=start_offset_s, fleet=fleet, connect=connect,
+                            zenoh_config=zenoh_config, serve_only=serve_only)
+    if serve_only:
+        raise ReplayError("--serve-only: it goes with --foxglove (without it there is "
+                          "nothing but zenoh to replay to)")
     reader = LogReader(log_path)
     messages = list(reader.messages())
     if reader.truncated:
