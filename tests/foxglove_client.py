@@ -24,7 +24,7 @@ from typing import Any
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
-__all__ = ["FoxgloveClient", "Received", "ServiceAnswer", "PlaybackReply"]
+__all__ = ["FoxgloveClient", "PlaybackReply", "Received", "ServiceAnswer"]
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 
@@ -63,8 +63,10 @@ class FoxgloveClient:
 
     def __init__(self, url: str, timeout_s: float = 10.0) -> None:
         self.url = url
-        self._ws: ClientConnection = connect(url, subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
-                                             open_timeout=timeout_s, max_size=None)
+        # Entered here, left in close(): the connection lives as long as this client.
+        self._ws: ClientConnection = connect(
+            url, subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
+            open_timeout=timeout_s, max_size=None).__enter__()
         self.changed = threading.Condition()
         self.server_info: dict[str, Any] | None = None
         self.channels: dict[int, dict[str, Any]] = {}
@@ -74,6 +76,8 @@ class FoxgloveClient:
         self.playback: list[PlaybackReply] = []
         self.times_ns: list[int] = []
         self._subscriptions: dict[int, str] = {}
+        self._channel_of: dict[int, int] = {}
+        self.refused = 0
         self._next_id = 1
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
@@ -105,6 +109,15 @@ class FoxgloveClient:
                 self.services[s["name"]] = s["id"]
         elif op == "serviceCallFailure":
             self.answers[msg["callId"]] = ServiceAnswer(None, msg["message"])
+        elif op == "status" and msg["message"].startswith("Unknown channel ID: "):
+            # The SDK (0.30) can refuse a subscription that follows an advertisement too
+            # closely; ask again, as often as it is refused.
+            cid = int(msg["message"].rsplit(" ", 1)[1])
+            sid = next((s for s, c in self._channel_of.items() if c == cid), None)
+            if sid is not None and cid in self.channels:
+                self.refused += 1
+                self._ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": sid, "channelId": cid}]}))
 
     def _on_binary(self, frame: bytes) -> None:
         op = frame[0]
@@ -149,6 +162,7 @@ class FoxgloveClient:
                 sid = self._next_id
                 self._next_id += 1
                 self._subscriptions[sid] = topic
+                self._channel_of[sid] = cid
             subs.append({"id": sid, "channelId": cid})
         self._ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 

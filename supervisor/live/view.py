@@ -43,14 +43,23 @@ from bus.foxglove import (
     wire_schema,
 )
 from bus.foxglove_server import FoxgloveServer, JsonService, ServiceFailedError
-from bus.keys import fleet_pattern, parse_key
+from bus.keys import (
+    command_key,
+    fleet_pattern,
+    parse_key,
+    replies_key,
+    scenario_key,
+    start_key,
+    state_key,
+    tick_key,
+)
 from bus.messages import MessageError, RobotState, ScenarioMessage, decode, schema_name
 from bus.recording import message_type_for_topic
 from bus.session import SessionError, ShutdownFlag, client_config, open_session
 from robots.scenario import Scenario
 from supervisor.live.command_cmd import OPTIONS, REPLY_TIMEOUT_S, ask_supervisor
 
-__all__ = ["QUEUE_SAMPLES", "LiveView", "Operator", "ViewStats", "run_view"]
+__all__ = ["QUEUE_SAMPLES", "LiveView", "Operator", "ViewStats", "advertise_fleet", "run_view"]
 
 log = logging.getLogger("formation.view")
 
@@ -203,6 +212,8 @@ class LiveView:
                                   schema_data(FRAME_TRANSFORM))
         self._scene_channel = server.channel(scene_topic(fleet), SCENE_UPDATE,
                                              schema_data(SCENE_UPDATE))
+        if scenario is not None:
+            advertise_fleet(server, fleet, scenario)
         self._inbox = _Inbox(queue_samples)
         self._thread = threading.Thread(target=self._serve_all, name="foxglove-view",
                                         daemon=True)
@@ -274,6 +285,24 @@ class LiveView:
         return self.stats()
 
 
+def advertise_fleet(server: FoxgloveServer, fleet: str, scenario: Scenario) -> None:
+    """Open the channels ``scenario``'s fleet will use, before any client connects: the
+    SDK (0.30) can refuse a subscription that follows an advertisement too closely, and a
+    layout finds its topics at once. A robot the scenario does not name gets its channels
+    when its first state arrives."""
+    keys = [scenario_key(fleet), start_key(fleet), tick_key(fleet), replies_key(fleet)]
+    for r in scenario.robots:
+        keys += [state_key(fleet, r.id), command_key(fleet, r.id)]
+        server.channel(latency_topic(fleet, r.id), STATE_LATENCY, schema_data(STATE_LATENCY))
+    for key in keys:
+        model = message_type_for_topic(key)
+        if model is not None:
+            server.channel(key, schema_name(model), wire_schema(model))
+    for topic, name in ((transform_topic(fleet), FRAME_TRANSFORM),
+                        (scene_topic(fleet), SCENE_UPDATE)):
+        server.channel(topic, name, schema_data(name))
+
+
 def _json(payload: Mapping[str, Any]) -> bytes:
     return json.dumps(payload, separators=(",", ":")).encode()
 
@@ -295,6 +324,7 @@ def run_view(
     server = FoxgloveServer(address, name=f"formation {fleet}", services=operator.services(),
                             time=True)
     try:
+        advertise_fleet(server, fleet, scenario)
         print(server.url_line(), flush=True)
         with open_session(client_config(connect, extra_config=zenoh_config),
                           shutdown) as session:
