@@ -114,8 +114,9 @@ class Playback:
                                       listener=_Listener(self.control),
                                       playback_range_ns=self.range_ns)
         self.url = self._server.url
-        self._fleets = sorted({info.fleet for k in self._keys if (info := parse_key(k))})
-        for fleet in self._fleets:  # advertised from the start, so a layout finds them
+        self.fleets = sorted({info.fleet for k in self._keys if (info := parse_key(k))})
+        """The fleets whose keys the log holds (after any remapping)."""
+        for fleet in self.fleets:  # advertised from the start, so a layout finds them
             self._server.channel(transform_topic(fleet), FRAME_TRANSFORM,
                                  schema_data(FRAME_TRANSFORM))
             self._server.channel(scene_topic(fleet), SCENE_UPDATE, schema_data(SCENE_UPDATE))
@@ -124,6 +125,33 @@ class Playback:
                 self._server.channel(key, msg.schema_name, schemas[msg.schema_name])
         self._thread = threading.Thread(target=self._run, name="foxglove-playback", daemon=True)
         self._thread.start()
+
+    @classmethod
+    def of_log(
+        cls, log_path: Path, address: str, *, topics: Sequence[str] = (),
+        start_offset_s: float = 0.0, fleet: str | None = None, loop: bool = False,
+        publish: Callable[[str, bytes], None] | None = None,
+    ) -> Playback:
+        """The playback of ``log_path`` (what ``formation replay --foxglove`` serves);
+        ``topics``, ``start_offset_s`` and ``fleet`` as ``ReplayPlan.build`` takes them.
+        Raises ``LogError`` for a file that is not a recording, ``ReplayError`` when no
+        message matches; a file cut short is served up to its last complete chunk, with
+        a warning on stderr."""
+        reader = LogReader(log_path)
+        messages = list(reader.messages())
+        if reader.truncated:
+            print(f"warning: {log_path} was cut short ({reader.problem}); serving its "
+                  f"{len(messages)} complete messages", file=sys.stderr)
+        plan = ReplayPlan.build(messages, topics=topics, start_offset_s=start_offset_s,
+                                fleet=fleet)
+        schemas = {s.name: bytes(s.data) for s in reader.schemas.values()}
+        return cls(plan, address, schemas=schemas,
+                   geometry=scenario_geometry(_scenario_of(reader, messages)), loop=loop,
+                   publish=publish)
+
+    @property
+    def message_count(self) -> int:
+        return len(self._msgs)
 
     def url_line(self) -> str:
         return self._server.url_line()
@@ -254,7 +282,10 @@ class Playback:
         self._time_sent_ns = t_ns
 
     def stop(self) -> None:
+        """Stop playing and serving (again: nothing)."""
         with self._cond:
+            if self._stopping:
+                return
             self._stopping = True
             self._cond.notify_all()
         self._thread.join()
@@ -279,6 +310,31 @@ def _scenario_of(reader: LogReader, messages: Sequence[LoggedMessage]) -> Scenar
     return None
 
 
+class _Republisher:
+    """Puts what is played on zenoh, once ``session`` is open (until then the playback
+    is paused at the start, or played with nothing to put it on)."""
+
+    def __init__(self) -> None:
+        self.session: zenoh.Session | None = None
+        self._publishers: dict[str, zenoh.Publisher] = {}
+
+    def put(self, key: str, data: bytes) -> None:
+        if self.session is None:
+            return
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._publishers[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE)
+        pub.put(data)
+
+    def close(self) -> None:
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._publishers.clear()
+        self.session = None
+
+
 def run_playback(
     log_path: Path, address: str, *, rate: float, loop: bool, topics: Sequence[str],
     start_offset_s: float, fleet: str | None, connect: str, zenoh_config: Path | None,
@@ -289,44 +345,26 @@ def run_playback(
     if rate != 1.0:
         raise ReplayError(f"--rate {rate!r}: with --foxglove the playback bar sets the "
                           "speed; leave --rate out")
-    reader = LogReader(log_path)
-    messages = list(reader.messages())
-    if reader.truncated:
-        print(f"warning: {log_path} was cut short ({reader.problem}); serving its "
-              f"{len(messages)} complete messages", file=sys.stderr)
-    plan = ReplayPlan.build(messages, topics=topics, start_offset_s=start_offset_s, fleet=fleet)
-    if not plan.messages:
-        print(f"{log_path}: no message matches; nothing to replay", file=sys.stderr)
-        return 1
-    schemas = {s.name: bytes(s.data) for s in reader.schemas.values()}
-    geometry = scenario_geometry(_scenario_of(reader, messages))
     shutdown = ShutdownFlag()
+    republisher = None if serve_only else _Republisher()
+    playback = Playback.of_log(log_path, address, topics=topics, start_offset_s=start_offset_s,
+                               fleet=fleet, loop=loop,
+                               publish=None if republisher is None else republisher.put)
     with contextlib.ExitStack() as stack:
-        publish = None
-        if not serve_only:
-            first = parse_key(plan.key_for(plan.messages[0].topic))
-            session = stack.enter_context(open_session(
-                client_config(connect, extra_config=zenoh_config), shutdown,
-                settle_on=settle_key(first.fleet) if first is not None else None))
-            publishers: dict[str, zenoh.Publisher] = {}
-            stack.callback(lambda: [p.undeclare() for p in publishers.values()])
-
-            def publish(key: str, data: bytes) -> None:
-                pub = publishers.get(key)
-                if pub is None:
-                    pub = publishers[key] = session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.BLOCK,
-                        reliability=zenoh.Reliability.RELIABLE)
-                pub.put(data)
-
-        playback = Playback(plan, address, schemas=schemas, geometry=geometry, loop=loop,
-                            publish=publish)
         stack.callback(playback.stop)
         span_s = (playback.range_ns[1] - playback.range_ns[0]) / 1e9
         where = "served only" if serve_only else f"republished on zenoh via {connect}"
-        print(f"serving {len(plan.messages)} messages spanning {span_s:.2f} s of {log_path} "
-              f"({where}); paused at the start: press play in Foxglove")
+        print(f"serving {playback.message_count} messages spanning {span_s:.2f} s of "
+              f"{log_path} ({where}); paused at the start: press play in Foxglove")
         print(playback.url_line(), flush=True)
+        if republisher is not None:
+            settle_on = settle_key(playback.fleets[0]) if playback.fleets else None
+            session = stack.enter_context(open_session(
+                client_config(connect, extra_config=zenoh_config), shutdown,
+                settle_on=settle_on))
+            stack.callback(republisher.close)
+            republisher.session = session
+            stack.callback(playback.stop)  # before the publishers and the session go
         while not shutdown.wait(1.0):
             pass
     return 0
