@@ -104,6 +104,12 @@ def _cmd_view(args: argparse.Namespace) -> int:
     from supervisor.live.view import run_view
 
     scenario = load_scenario(args.scenario)
+    if args.write_layout is not None:
+        from supervisor.live.foxglove_layout import layout_json
+
+        args.write_layout.write_text(layout_json(_fleet_of(args, scenario.name), scenario))
+        print(f"wrote {args.write_layout}: import it in Foxglove (Layouts, Import from file)")
+        return 0
     return run_view(fleet=_fleet_of(args, scenario.name), scenario=scenario,
                     scenario_from_wire=args.scenario is None, connect=args.connect,
                     zenoh_config=args.zenoh_config, address=args.foxglove,
@@ -295,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "the run's operator.json5)")
     p.add_argument("--receive-only", action="store_true",
                    help="refuse the set/shape/status services (unless --operator-config)")
+    p.add_argument("--write-layout", type=Path, metavar="FILE.json",
+                   help="write the Foxglove layout for this scenario's fleet and exit")
     network(p)
     p.set_defaults(func=_cmd_view)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -14,11 +15,15 @@ from mcap.reader import make_reader
 from bus.foxglove import (
     FRAME_TRANSFORM,
     SCENE_UPDATE,
+    STATE_LATENCY,
+    FleetScene,
     foxglove_time,
     frame_transform,
+    latency_topic,
     scene_topic,
     scene_update,
     schema_data,
+    state_latency,
     transform_topic,
     yaw_quaternion,
 )
@@ -256,3 +261,71 @@ def test_an_export_refuses_to_overwrite_its_input(exported: tuple[Path, Path]) -
     with pytest.raises(LogError, match="overwrite its input"):
         run_export(log, log)
     assert log.read_bytes() == before
+
+
+def _moving(robot_id: str, t_s: float, **kw: Any) -> RobotState:
+    """``_state`` at ``t_s`` with the axle at (t_s, 0): one metre a second along +x."""
+    state = _state(robot_id, stamp_ns=round(t_s * 1e9), **kw)
+    return state.model_copy(update={"pose": Pose2D(x_m=t_s, y_m=0.0, theta_rad=0.0)})
+
+
+def _entity(update: dict[str, Any], entity_id: str) -> dict[str, Any]:
+    return next(e for e in update["entities"] if e["id"] == entity_id)
+
+
+def test_a_fleet_scene_adds_a_trail_of_the_last_seconds_to_each_scene_update() -> None:
+    scene = FleetScene(lambda _rid: RobotDefaults(), trail_s=5.0, trail_step_s=0.1)
+    for k in range(501):  # 10 s at 50 Hz
+        update = scene.update(_moving("follower", k * 0.02))
+    _validator(SCENE_UPDATE).validate(update)
+    assert [e["id"] for e in update["entities"]][:2] == ["follower", "follower/formation"]
+    trail = _entity(update, "follower/trail")
+    assert (trail["frame_id"], trail["frame_locked"]) == ("world", False)
+    xs = [p["x"] for p in trail["lines"][0]["points"]]
+    assert xs[0] == pytest.approx(5.0) and xs[-1] == pytest.approx(10.0)
+    assert len(xs) == 51 and all(b > a for a, b in itertools.pairwise(xs))
+
+
+def test_a_fleet_scene_starts_a_trail_over_when_the_stamps_go_back() -> None:
+    scene = FleetScene(lambda _rid: RobotDefaults())
+    for k in range(100):
+        scene.update(_moving("leader", 2.0 + k * 0.02, leader=None))
+    update = scene.update(_moving("leader", 1.0, leader=None))  # a seek back in a log
+    assert [p["x"] for p in _entity(update, "leader/trail")["lines"][0]["points"]] == [1.0]
+
+
+def test_a_fleet_scene_links_a_follower_to_its_leader_and_removes_the_link_with_its_reference(
+) -> None:
+    scene = FleetScene(lambda _rid: RobotDefaults(wheel_radius_m=0.02))
+    update = scene.update(_state())
+    link = _entity(update, "follower/link")
+    assert (link["frame_id"], link["frame_locked"]) == ("leader", True)
+    origin, end = link["lines"][0]["points"]
+    assert (origin["x"], origin["y"]) == (0.0, 0.0)
+    # l = l* - e in the leader's frame: where the follower's controlled point is.
+    assert (end["x"], end["y"]) == pytest.approx(
+        (0.3 * math.cos(2 * math.pi / 3) - 0.1, 0.3 * math.sin(2 * math.pi / 3) - 0.05))
+    assert link["lines"][0]["pose"]["position"]["z"] == 0.02
+    waiting = _state().model_copy(update={"reference": None, "error": None, "mode": "waiting"})
+    update = scene.update(waiting)
+    _validator(SCENE_UPDATE).validate(update)
+    assert {d["id"] for d in update["deletions"]} == {"follower/formation", "follower/link"}
+    leader = scene.update(_state("leader", leader=None))
+    assert [e["id"] for e in leader["entities"]] == ["leader", "leader/trail"]
+
+
+def test_a_state_latency_is_its_receipt_minus_its_stamp_and_validates() -> None:
+    latency = state_latency(_state(stamp_ns=1_000_000_000), 1_002_500_000)
+    assert latency["latency_ms"] == 2.5 and latency["received_ns"] == 1_002_500_000
+    _validator(STATE_LATENCY).validate(latency)
+    assert json.loads(schema_data(STATE_LATENCY))["title"] == "StateLatency"
+    assert latency_topic("paper", "follower") == "formation/paper/robot/follower/latency"
+
+
+def test_an_exported_scene_update_carries_the_trail_and_link(exported: tuple[Path, Path]
+                                                             ) -> None:
+    _, out = exported
+    rows, _ = _read(out)
+    scenes = [json.loads(r[-1]) for r in rows if r[0] == scene_topic("paper")]
+    ids = {e["id"] for update in scenes for e in update["entities"]}
+    assert {"leader/trail", "follower/trail", "follower/link"} <= ids

@@ -44,6 +44,7 @@ from fleet_helpers import formation, free_endpoint, processes_mentioning
 from foxglove_client import FoxgloveClient
 from robots.fleet import build_fleet, tick_phases
 from robots.scenario import load_scenario
+from supervisor.live.foxglove_layout import LAYOUT_FILE, layout_json
 from supervisor.live.view import Operator
 
 FLEET = "paper"
@@ -415,3 +416,33 @@ def test_a_bad_foxglove_address_or_a_port_in_use_is_one_line_and_exit_2(
             assert len(lines) == 1 and says in lines[0], result.stderr
             assert lines[0].startswith(f"formation {verb[0]}: --foxglove ")
     assert not list(tmp_path.iterdir()), "nothing is started or written"
+
+
+def test_the_shipped_layout_is_the_paper_fleet_s_and_names_every_topic_it_plots(
+    tmp_path: Path,
+) -> None:
+    scenario = load_scenario(None)
+    assert LAYOUT_FILE.read_text() == layout_json(FLEET, scenario)
+    layout = json.loads(LAYOUT_FILE.read_text())
+    panels = layout["configById"]
+    assert panels["3D!fleet"]["followTf"] == "world"
+    assert panels["3D!fleet"]["topics"] == {scene_topic(FLEET): {"visible": True}}
+    errors = [p["value"] for p in panels["Plot!errors"]["paths"]]
+    assert errors == [f'"{FOLLOWER}".error.ex_m', f'"{FOLLOWER}".error.ey_m']
+    assert [p["value"] for p in panels["Plot!latency"]["paths"]] == [
+        f'"{latency_topic(FLEET, r)}".latency_ms' for r in ("leader", "follower")]
+    assert panels["CallService!set"]["serviceName"] == "set"
+    assert json.loads(panels["CallService!set"]["requestPayload"])["robot"] == "follower"
+
+
+def test_write_layout_writes_the_layout_of_the_scenario_s_fleet(tmp_path: Path) -> None:
+    from supervisor.cli import main
+
+    out = tmp_path / "chain.json"
+    chain = Path(__file__).resolve().parent.parent / "scenarios" / "chain_figure_eight.toml"
+    assert main(["view", str(chain), "--write-layout", str(out)]) == 0
+    scenario = load_scenario(chain)
+    assert out.read_text() == layout_json(scenario.name, scenario)
+    followers = [r.id for r in scenario.robots if r.leader is not None]
+    assert len(json.loads(out.read_text())["configById"]["Plot!errors"]["paths"]) == (
+        2 * len(followers))
