@@ -446,3 +446,55 @@ def test_write_layout_writes_the_layout_of_the_scenario_s_fleet(tmp_path: Path) 
     followers = [r.id for r in scenario.robots if r.leader is not None]
     assert len(json.loads(out.read_text())["configById"]["Plot!errors"]["paths"]) == (
         2 * len(followers))
+
+
+@pytest.mark.fleet
+def test_under_secure_the_launched_view_sees_the_fleet_but_is_receive_only(
+    tmp_path: Path,
+) -> None:
+    run, _, port, _ = _start_run(tmp_path, "secure", 10.0, "--secure")
+    try:
+        with _connect(port, run) as client:
+            client.subscribe(FOLLOWER)
+            client.wait_for(lambda: len(client.received(FOLLOWER)) >= 10, 30.0,
+                            "states through the access control")
+            answer = client.call("set", {"robot": "follower", "l_m": 0.4})
+            assert answer.payload is None
+            assert answer.failure is not None and "receive-only" in answer.failure
+    finally:
+        run.send_signal(signal.SIGINT)
+        _finish(run)
+
+
+@pytest.mark.fleet
+def test_under_secure_a_view_given_the_operator_config_operates_the_fleet(
+    tmp_path: Path,
+) -> None:
+    endpoint, port = free_endpoint(), _free_port()
+    record = tmp_path / "operated.mcap"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "supervisor.cli", "run", "--duration-s", "10", "--record",
+         str(record), "--listen", endpoint, "--quiet", "--secure"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    configs = tmp_path / "operated.secure"
+    view = None
+    try:
+        assert run.stdout is not None
+        run.stdout.readline()  # the fleet line: the configs are written by then
+        view = subprocess.Popen(
+            [sys.executable, "-m", "supervisor.cli", "view", "--connect", endpoint,
+             "--foxglove", f"127.0.0.1:{port}", "--zenoh-config", str(configs / "view.json5"),
+             "--operator-config", str(configs / "operator.json5")],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        with _connect(port, run) as client:
+            client.subscribe(FOLLOWER)
+            client.wait_for(lambda: len(client.received(FOLLOWER)) >= 10, 30.0, "states")
+            answer = client.call("set", {"robot": "follower", "l_m": 0.4})
+            assert answer.payload is not None, answer.failure
+            assert json.loads(answer.payload)["accepted"] is True
+    finally:
+        if view is not None:
+            view.send_signal(signal.SIGINT)
+            view.wait(30)
+        run.send_signal(signal.SIGINT)
+        _finish(run)
