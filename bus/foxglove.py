@@ -117,6 +117,7 @@ def schema_data(name: str) -> bytes:
     return (_SCHEMA_DIR / filename).read_bytes()
 
 
+@cache
 def wire_schema(model: type[BaseModel]) -> bytes:
     """``model``'s JSON schema as the recordings carry it (compact JSON of pydantic's
     ``model_json_schema``), so a channel served live matches the recorded one."""
@@ -315,8 +316,9 @@ class FleetScene:
 
     ``update(state)`` is ``scene_update(state, geometry(state.robot_id))`` with two more
     entities: ``<robot_id>/trail`` in ``WORLD_FRAME``, a line through the robot's axle
-    positions of the last ``trail_s`` seconds of stamps (a point every ``trail_step_s``,
-    then the current one), and, for a follower with a reference, ``<robot_id>/link`` in
+    positions of the last ``trail_s`` seconds of stamps, a point every ``trail_step_s``
+    (sent only by the updates that add a point: it stays drawn in between, and the
+    messages stay small), and, for a follower with a reference, ``<robot_id>/link`` in
     its leader's frame, a line from the leader's axle centre to the follower's controlled
     point l = l* − e (deleted when the reference goes). Feed states in stamp order per
     robot; a stamp earlier than the last one seen (a seek back in a log) starts that
@@ -339,29 +341,31 @@ class FleetScene:
         self._trails.clear()
         self._last_ns.clear()
 
-    def _trail_points(self, state: RobotState) -> list[dict[str, float]]:
+    def _trail_points(self, state: RobotState, always: bool) -> list[dict[str, float]] | None:
+        """The trail's points when ``state`` adds one to it (or ``always``), else None."""
         rid, now = state.robot_id, state.stamp_ns
         trail = self._trails.setdefault(rid, deque())
         if now < self._last_ns.get(rid, now):
             trail.clear()
         self._last_ns[rid] = now
-        if not trail or now - trail[-1][0] >= self._step_ns:
-            trail.append((now, state.pose.x_m, state.pose.y_m))
-        while trail and trail[0][0] < now - self._trail_ns:
+        if trail and now - trail[-1][0] < self._step_ns:
+            return [_vec(x, y, 0.0) for _, x, y in trail] if always else None
+        trail.append((now, state.pose.x_m, state.pose.y_m))
+        while trail[0][0] < now - self._trail_ns:
             trail.popleft()
-        points = [_vec(x, y, 0.0) for _, x, y in trail]
-        if trail[-1][0] != now:
-            points.append(_vec(state.pose.x_m, state.pose.y_m, 0.0))
-        return points
+        return [_vec(x, y, 0.0) for _, x, y in trail]
 
-    def update(self, state: RobotState) -> JsonDict:
-        """The ``foxglove.SceneUpdate`` of ``state``: see the class docstring."""
+    def update(self, state: RobotState, *, whole_trail: bool = False) -> JsonDict:
+        """The ``foxglove.SceneUpdate`` of ``state`` (see the class docstring); with
+        ``whole_trail`` the trail is sent even without a new point (after a seek)."""
         geometry = self._geometry(state.robot_id)
         update = scene_update(state, geometry)
         r = geometry.wheel_radius_m
-        update["entities"].append(_line(
-            WORLD_FRAME, f"{state.robot_id}/trail", state.stamp_ns, self._trail_points(state),
-            _TRAIL_RGBA, z_m=0.0, frame_locked=False, thickness_px=1.5))
+        trail = self._trail_points(state, whole_trail)
+        if trail is not None:
+            update["entities"].append(_line(
+                WORLD_FRAME, f"{state.robot_id}/trail", state.stamp_ns, trail, _TRAIL_RGBA,
+                z_m=0.0, frame_locked=False, thickness_px=1.5))
         link_id = f"{state.robot_id}/link"
         if state.leader is not None and state.reference is not None and state.error is not None:
             ref, err = state.reference, state.error

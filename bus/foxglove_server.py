@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import socket
+import threading
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 from urllib.parse import urlencode
@@ -21,11 +22,14 @@ from robots.errors import FormationError
 
 if TYPE_CHECKING:  # the SDK is imported only by the processes that serve (about 40 ms)
     import foxglove
-    from foxglove.websocket import PlaybackState, ServerListener
+    from foxglove.websocket import PlaybackControlRequest, PlaybackState, ServerListener
+
+PlaybackHandler = Callable[["PlaybackControlRequest"], "PlaybackState"]
 
 __all__ = [
     "BACKLOG_MESSAGES",
     "DEFAULT_ADDRESS",
+    "STOP_TIMEOUT_S",
     "FoxgloveAddressError",
     "FoxgloveServer",
     "JsonService",
@@ -40,6 +44,8 @@ log = logging.getLogger("formation.foxglove")
 
 DEFAULT_ADDRESS = "127.0.0.1:8765"
 """Where Foxglove's own bridges listen by default, and so where the app looks first."""
+STOP_TIMEOUT_S = 1.0
+"""How long ``FoxgloveServer.stop`` waits for the SDK."""
 BACKLOG_MESSAGES = 256
 """Messages queued per client before the SDK drops its oldest data message: about half
 a second of a 10-robot fleet's states, transforms and scenes."""
@@ -127,17 +133,39 @@ class JsonService:
             handler=lambda call: self.handler(bytes(call.payload)))
 
 
+def _listener(server: FoxgloveServer, on_playback: PlaybackHandler | None) -> ServerListener:
+    """The SDK listener of ``server``: counts subscriptions, hands playback requests on."""
+    from foxglove.websocket import ChannelView, Client, ServerListener
+
+    class Listener(ServerListener):
+        def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+            with server._lock:
+                server.subscriptions += 1
+
+        def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+            with server._lock:
+                server.subscriptions -= 1
+
+        def on_playback_control_request(self, playback_control_request: PlaybackControlRequest
+                                        ) -> PlaybackState | None:
+            return None if on_playback is None else on_playback(playback_control_request)
+
+    return Listener()
+
+
 class FoxgloveServer:
     """One SDK WebSocket server on ``address`` (``HOST:PORT``) with its own channels.
 
     ``playback_range_ns`` (first, last log time) advertises playback control, and
-    ``listener`` then answers the app's playback requests; ``time`` advertises the
-    server clock (``broadcast_time``). Raises ``FoxgloveAddressError`` for a malformed
-    address or one where it cannot listen. ``stop()`` ends it.
+    ``on_playback(request)`` then answers the app's playback requests with the new
+    ``PlaybackState``; ``time`` advertises the server clock (``broadcast_time``).
+    ``subscriptions`` counts the clients' subscriptions (0: nobody is watching). Raises
+    ``FoxgloveAddressError`` for a malformed address or one where it cannot listen.
+    ``stop()`` ends it.
     """
 
     def __init__(self, address: str, *, name: str, services: Sequence[JsonService] = (),
-                 listener: ServerListener | None = None,
+                 on_playback: PlaybackHandler | None = None,
                  playback_range_ns: tuple[int, int] | None = None, time: bool = False,
                  backlog: int = BACKLOG_MESSAGES) -> None:
         import foxglove
@@ -146,6 +174,8 @@ class FoxgloveServer:
         host, port = parse_address(address)
         self._context = foxglove.Context()
         self._channels: dict[str, foxglove.Channel] = {}
+        self._lock = threading.Lock()
+        self.subscriptions = 0
         capabilities = []
         if services:
             capabilities.append(Capability.Services)
@@ -155,7 +185,8 @@ class FoxgloveServer:
             self._server = foxglove.start_server(
                 name=name, host=host, port=port, context=self._context,
                 capabilities=capabilities, supported_encodings=["json"],
-                services=[s._sdk() for s in services], server_listener=listener,
+                services=[s._sdk() for s in services],
+                server_listener=_listener(self, on_playback),
                 playback_time_range=playback_range_ns, message_backlog_size=backlog)
         except RuntimeError as exc:
             why = str(exc).removeprefix("FoxgloveError: ")
@@ -196,7 +227,20 @@ class FoxgloveServer:
     def broadcast_playback_state(self, state: PlaybackState) -> None:
         self._server.broadcast_playback_state(state)
 
-    def stop(self) -> None:
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> bool:
+        """Stop serving; False when the SDK had not finished within ``timeout_s``.
+
+        The SDK's stop can wait for ever on a client that stopped reading once its
+        backlog is full (seen with 0.30); the caller then ends its process without
+        waiting (nothing of the fleet depends on the server).
+        """
         for channel in self._channels.values():
             channel.close()
-        self._server.stop()
+        stopper = threading.Thread(target=self._server.stop, name="foxglove-stop", daemon=True)
+        stopper.start()
+        stopper.join(timeout_s)
+        if stopper.is_alive():
+            log.warning("the Foxglove server had not stopped after %g s (a client that "
+                        "stopped reading?); not waiting for it", timeout_s)
+            return False
+        return True

@@ -284,6 +284,11 @@ def test_a_fleet_scene_adds_a_trail_of_the_last_seconds_to_each_scene_update() -
     xs = [p["x"] for p in trail["lines"][0]["points"]]
     assert xs[0] == pytest.approx(5.0) and xs[-1] == pytest.approx(10.0)
     assert len(xs) == 51 and all(b > a for a, b in itertools.pairwise(xs))
+    between = scene.update(_moving("follower", 10.02))
+    assert "follower/trail" not in [e["id"] for e in between["entities"]], \
+        "a trail is sent only with a new point"
+    whole = scene.update(_moving("follower", 10.04), whole_trail=True)
+    assert _entity(whole, "follower/trail")["lines"][0]["points"] == trail["lines"][0]["points"]
 
 
 def test_a_fleet_scene_starts_a_trail_over_when_the_stamps_go_back() -> None:

@@ -386,6 +386,9 @@ def test_a_client_that_stops_reading_changes_neither_late_ticks_nor_the_recordin
         if case == "stuck":
             stuck.close()
         assert run.returncode == 0, out
+        assert "exited" not in out, "the view was not stopped in time, or died"
+        view_log = record.with_name(f"{record.stem}.view.log").read_text()
+        assert "served " in view_log, "the view ended without finishing"
         results[case] = _recorded(record)
     (alone_states, alone_late), (stuck_states, stuck_late) = results["alone"], results["stuck"]
     assert alone_states == stuck_states == expected

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import sys
 import threading
 import time
 from collections import deque
@@ -27,6 +29,7 @@ from typing import Any
 
 import foxglove
 import zenoh
+from pydantic_core import to_json
 
 from bus.foxglove import (
     FRAME_TRANSFORM,
@@ -166,6 +169,10 @@ class _Inbox:
         self.dropped = 0
         self.received = 0
 
+    def skip(self) -> None:
+        with self.ready:
+            self.received += 1
+
     def put(self, item: tuple[str, bytes, int]) -> None:
         with self.ready:
             if len(self.items) == self.items.maxlen:
@@ -215,13 +222,19 @@ class LiveView:
         if scenario is not None:
             advertise_fleet(server, fleet, scenario)
         self._inbox = _Inbox(queue_samples)
+        self._known: set[str] = set()
+        """Keys served once, whose channels exist: skipped while nobody is subscribed."""
         self._thread = threading.Thread(target=self._serve_all, name="foxglove-view",
                                         daemon=True)
         self._thread.start()
         self._subscriber = session.declare_subscriber(fleet_pattern(fleet), self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        key = str(sample.key_expr)
+        if not self._server.subscriptions and key in self._known:
+            self._inbox.skip()  # nobody watching, and nothing to learn from it
+            return
+        self._inbox.put((key, sample.payload.to_bytes(), time.time_ns()))
 
     def _serve_all(self) -> None:
         while (batch := self._inbox.take()) is not None:
@@ -243,6 +256,8 @@ class LiveView:
                                            schema_data(STATE_LATENCY))
         wanted = channel.has_sinks() or (latency is not None and (
             self._tf.has_sinks() or self._scene_channel.has_sinks() or latency.has_sinks()))
+        if model is not ScenarioMessage:
+            self._known.add(key)
         if not wanted and model is not ScenarioMessage:
             return
         try:
@@ -304,7 +319,8 @@ def advertise_fleet(server: FoxgloveServer, fleet: str, scenario: Scenario) -> N
 
 
 def _json(payload: Mapping[str, Any]) -> bytes:
-    return json.dumps(payload, separators=(",", ":")).encode()
+    # pydantic-core's encoder: about ten times json.dumps on a scene update.
+    return to_json(payload)
 
 
 def run_view(
@@ -336,8 +352,13 @@ def run_view(
                     pass
             finally:
                 stats = view.stop()
+                log.info("served %d messages from %d samples (%d dropped behind, %d invalid)",
+                         stats.served, stats.received, stats.dropped, stats.invalid)
     finally:
-        server.stop()
-    log.info("served %d messages from %d samples (%d dropped behind, %d invalid)",
-             stats.served, stats.received, stats.dropped, stats.invalid)
+        if not server.stop():
+            # The zenoh session is closed; only the SDK's runtime is left, stuck on a
+            # client. End the process without it (exit handlers would wait on it too).
+            logging.shutdown()
+            sys.stdout.flush()
+            os._exit(0)
     return 0

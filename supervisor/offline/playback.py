@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import bisect
 import contextlib
-import json
 import logging
+import os
 import sys
 import threading
 import time
@@ -26,8 +26,8 @@ from foxglove.websocket import (
     PlaybackControlRequest,
     PlaybackState,
     PlaybackStatus,
-    ServerListener,
 )
+from pydantic_core import to_json
 
 from bus.foxglove import (
     FRAME_TRANSFORM,
@@ -59,17 +59,6 @@ log = logging.getLogger("formation.playback")
 TIME_EVERY_NS = 50_000_000
 """While playing, the app's clock is moved at most this often (ns of log time)."""
 _STATE_SCHEMA = schema_name(RobotState)
-
-
-class _Listener(ServerListener):
-    """Hands the app's playback requests to the playback (the rest: the SDK's defaults)."""
-
-    def __init__(self, control: Callable[[PlaybackControlRequest], PlaybackState]) -> None:
-        self._control = control
-
-    def on_playback_control_request(self, playback_control_request: PlaybackControlRequest
-                                    ) -> PlaybackState | None:
-        return self._control(playback_control_request)
 
 
 class Playback:
@@ -110,8 +99,10 @@ class Playback:
         self._seek_to: int | None = None
         self._time_sent_ns = 0
         self._stopping = False
+        self.stuck = False
+        """Set by ``stop()`` when the SDK did not stop (a client that stopped reading)."""
         self._server = FoxgloveServer(address, name="formation replay",
-                                      listener=_Listener(self.control),
+                                      on_playback=self.control,
                                       playback_range_ns=self.range_ns)
         self.url = self._server.url
         self.fleets = sorted({info.fleet for k in self._keys if (info := parse_key(k))})
@@ -231,7 +222,7 @@ class Playback:
         except MessageError:
             return None
 
-    def _emit(self, i: int, *, republish: bool, state: RobotState | None = None) -> None:
+    def _emit(self, i: int, *, republish: bool, whole_trail: bool = False) -> None:
         msg, key = self._msgs[i], self._keys[i]
         if republish and self._publish is not None:
             self._publish(key, msg.data)
@@ -250,12 +241,12 @@ class Playback:
                                        schema_data(STATE_LATENCY))
         if not (tf.has_sinks() or scene.has_sinks() or latency.has_sinks()):
             return
-        state = state if state is not None else self._state_at(i)
+        state = self._state_at(i)
         if state is None:
             return
         at = msg.log_time_ns
         tf.log(_json(frame_transform(state)), log_time=at)
-        scene.log(_json(self._scene.update(state)), log_time=at)
+        scene.log(_json(self._scene.update(state, whole_trail=whole_trail)), log_time=at)
         # In a log, the state was received when the recorder logged it.
         latency.log(_json(state_latency(state, msg.log_time_ns)), log_time=at)
 
@@ -277,7 +268,7 @@ class Playback:
             if i not in chosen and (state := self._state_at(i)) is not None:
                 self._scene.update(state)
         for i in sorted(chosen):
-            self._emit(i, republish=False)
+            self._emit(i, republish=False, whole_trail=True)
         self._server.broadcast_time(t_ns)
         self._time_sent_ns = t_ns
 
@@ -289,11 +280,12 @@ class Playback:
             self._stopping = True
             self._cond.notify_all()
         self._thread.join()
-        self._server.stop()
+        if not self._server.stop():
+            self.stuck = True
 
 
 def _json(payload: Mapping[str, object]) -> bytes:
-    return json.dumps(payload, separators=(",", ":")).encode()
+    return to_json(payload)
 
 
 def _scenario_of(reader: LogReader, messages: Sequence[LoggedMessage]) -> Scenario | None:
@@ -367,4 +359,7 @@ def run_playback(
             stack.callback(playback.stop)  # before the publishers and the session go
         while not shutdown.wait(1.0):
             pass
+    if playback.stuck:  # see FoxgloveServer.stop: exit handlers would wait on the SDK too
+        sys.stdout.flush()
+        os._exit(0)
     return 0
