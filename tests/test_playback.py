@@ -69,7 +69,8 @@ def test_a_playback_advertises_every_log_topic_as_recorded_with_its_time_range(
     assert (info["dataStartTime"], info["dataEndTime"]) == (
         {"sec": 0, "nsec": 0}, {"sec": 4, "nsec": 0})
     assert playback.range_ns == (times[0], times[-1])
-    by_topic = {ch["topic"]: ch for ch in client.channels.values()}
+    with client.changed:
+        by_topic = {ch["topic"]: ch for ch in client.channels.values()}
     for channel in reader.channels.values():
         schema = reader.schemas[channel.schema_id]
         ch = by_topic[channel.topic]

@@ -161,12 +161,14 @@ def test_the_view_advertises_every_fleet_topic_with_its_schema_name_and_encoding
     for robot in ("leader", "follower"):
         expected[state_key(FLEET, robot)] = ("formation.RobotState", wire_schema(RobotState))
         expected[latency_topic(FLEET, robot)] = (STATE_LATENCY, schema_data(STATE_LATENCY))
-    by_topic = {ch["topic"]: ch for ch in client.channels.values()}
+    with client.changed:
+        by_topic = {ch["topic"]: ch for ch in client.channels.values()}
     for topic, (name, schema) in expected.items():
         ch = by_topic[topic]
         assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"]) == (
             "json", name, "jsonschema"), topic
         assert ch["schema"].encode() == schema, topic
+    client.wait_for(lambda: len(client.services) >= 3, 10.0, "the services")
     assert set(client.services) == {"set", "shape", "status"}
     assert client.server_info is not None
     assert {"services", "time"} <= set(client.server_info["capabilities"])
@@ -377,7 +379,9 @@ def test_a_client_that_stops_reading_changes_neither_late_ticks_nor_the_recordin
         with _connect(port, run) as healthy:
             if case == "stuck":
                 healthy.channel_id(FOLLOWER)
-                stuck = _stuck_client(port, sorted(healthy.channels))
+                with healthy.changed:
+                    channel_ids = sorted(healthy.channels)
+                stuck = _stuck_client(port, channel_ids)
                 healthy.subscribe(FOLLOWER)
                 # The view goes on serving a healthy client while the stuck one is stuck.
                 healthy.wait_for(lambda: len(healthy.received(FOLLOWER)) >= 100, 30.0,
