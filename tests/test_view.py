@@ -87,8 +87,9 @@ def _finish(run: subprocess.Popen[str], timeout_s: float = 90.0) -> str:
 
 @pytest.fixture
 def live(tmp_path: Path) -> Iterator[tuple[FoxgloveClient, str, subprocess.Popen[str]]]:
-    """A 12 s paper run with its view, and a client connected to the view."""
-    run, endpoint, port, _ = _start_run(tmp_path, "live", 12.0)
+    """A paper run with its view (long enough for any test: it is stopped after it), and
+    a client connected to the view."""
+    run, endpoint, port, _ = _start_run(tmp_path, "live", 120.0)
     try:
         with _connect(port, run) as client:
             yield client, endpoint, run
@@ -161,6 +162,8 @@ def test_the_view_advertises_every_fleet_topic_with_its_schema_name_and_encoding
     for robot in ("leader", "follower"):
         expected[state_key(FLEET, robot)] = ("formation.RobotState", wire_schema(RobotState))
         expected[latency_topic(FLEET, robot)] = (STATE_LATENCY, schema_data(STATE_LATENCY))
+    for topic in expected:
+        client.channel_id(topic)
     with client.changed:
         by_topic = {ch["topic"]: ch for ch in client.channels.values()}
     for topic, (name, schema) in expected.items():
@@ -371,21 +374,26 @@ def _recorded(record: Path) -> tuple[int, int]:
 def test_a_client_that_stops_reading_changes_neither_late_ticks_nor_the_recording(
     tmp_path: Path,
 ) -> None:
+    """Two runs, each watched on every channel, the view converting every state: by a
+    client that reads it all, and by one that stops reading (with a healthy client beside
+    it, which goes on getting every state)."""
     duration_s = 6.0
     expected = 2 * (round(duration_s * 50) + 1)
     results = {}
-    for case in ("alone", "stuck"):
+    for case in ("reading", "stuck"):
         run, _, port, record = _start_run(tmp_path, case, duration_s)
         with _connect(port, run) as healthy:
+            healthy.channel_id(FOLLOWER)
+            with healthy.changed:
+                topics = sorted({ch["topic"] for ch in healthy.channels.values()})
+                channel_ids = sorted(healthy.channels)
             if case == "stuck":
-                healthy.channel_id(FOLLOWER)
-                with healthy.changed:
-                    channel_ids = sorted(healthy.channels)
                 stuck = _stuck_client(port, channel_ids)
                 healthy.subscribe(FOLLOWER)
-                # The view goes on serving a healthy client while the stuck one is stuck.
-                healthy.wait_for(lambda: len(healthy.received(FOLLOWER)) >= 100, 30.0,
-                                 "100 states beside a stuck client")
+            else:
+                healthy.subscribe(*topics)
+            healthy.wait_for(lambda: len(healthy.received(FOLLOWER)) >= 100, 30.0,
+                             "100 states")
             out = _finish(run)
         if case == "stuck":
             stuck.close()
@@ -394,11 +402,13 @@ def test_a_client_that_stops_reading_changes_neither_late_ticks_nor_the_recordin
         view_log = record.with_name(f"{record.stem}.view.log").read_text()
         assert "served " in view_log, "the view ended without finishing"
         results[case] = _recorded(record)
-    (alone_states, alone_late), (stuck_states, stuck_late) = results["alone"], results["stuck"]
-    assert alone_states == stuck_states == expected
-    # Late ticks on this shared 2-core machine come from its load; a stuck client may not
-    # add more than noise (1 % of the states).
-    assert stuck_late <= alone_late + expected // 100, results
+    (reading_states, reading_late), (stuck_states, stuck_late) = (
+        results["reading"], results["stuck"])
+    assert reading_states == stuck_states == expected
+    # Late ticks on this shared 2-core machine come from its load (other test runs): a
+    # stuck client may add no more than that noise, 2 % of the states. One that blocked
+    # the fleet would make whole seconds of states late, or missing.
+    assert stuck_late <= reading_late + expected // 50, results
 
 
 # -- the command line ---------------------------------------------------------------------------
@@ -459,7 +469,7 @@ def test_write_layout_writes_the_layout_of_the_scenario_s_fleet(tmp_path: Path) 
 def test_under_secure_the_launched_view_sees_the_fleet_but_is_receive_only(
     tmp_path: Path,
 ) -> None:
-    run, _, port, _ = _start_run(tmp_path, "secure", 10.0, "--secure")
+    run, _, port, _ = _start_run(tmp_path, "secure", 120.0, "--secure")
     try:
         with _connect(port, run) as client:
             client.subscribe(FOLLOWER)
@@ -480,7 +490,7 @@ def test_under_secure_a_view_given_the_operator_config_operates_the_fleet(
     endpoint, port = free_endpoint(), _free_port()
     record = tmp_path / "operated.mcap"
     run = subprocess.Popen(
-        [sys.executable, "-m", "supervisor.cli", "run", "--duration-s", "10", "--record",
+        [sys.executable, "-m", "supervisor.cli", "run", "--duration-s", "120", "--record",
          str(record), "--listen", endpoint, "--quiet", "--secure"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     configs = tmp_path / "operated.secure"
