@@ -188,8 +188,8 @@ def main() -> int:
           f"{LATE_FRACTION * 1000 / RATE_HZ:g} ms after the deadline; CPU from {SETTLE_S:g} s "
           f"after the start to {END_MARGIN_S:g} s before the end")
     print(f"{'case':<8} {'robot CPU s/s':>13} {'x no view':>9} {'late %':>7} {'no view %':>9} "
-          f"{'states':>11} {'view CPU s/s':>12} {'view µs/sample':>14} {'dropped':>7} "
-          f"{'client msgs':>11}")
+          f"{'states':>11} {'view CPU s/s':>12} {'µs/sample':>9} {'view run CPU s':>14} "
+          f"{'client msgs':>11} {'µs/msg':>7}")
     expected = n * (round(args.duration_s * RATE_HZ) + 1)
     base: _Case | None = None
     with tempfile.TemporaryDirectory(prefix="bench-view-") as tmp:
@@ -200,15 +200,22 @@ def main() -> int:
                 print(f"{name:<8} FAILED: {exc}", flush=True)
                 continue
             base = base if base is not None else c
-            per_sample = 1e6 * c.view_total_cpu_s / c.samples if c.samples else 0.0
+            # Steady state: the view's CPU per second over the samples it got per second.
+            per_sample = 1e6 * c.view_cpu * args.duration_s / c.samples if c.samples else 0.0
+            per_message = (1e6 * c.view_cpu * args.duration_s / c.client_messages
+                           if c.client_messages else 0.0)
             print(f"{name:<8} {c.robot_cpu:>13.3f} {c.robot_cpu / base.robot_cpu:>9.2f} "
                   f"{100 * c.late / max(1, c.states):>7.2f} "
                   f"{100 * base.late / max(1, base.states):>9.2f} "
-                  f"{f'{c.states}/{expected}':>11} {c.view_cpu:>12.3f} {per_sample:>14.1f} "
-                  f"{c.dropped:>7} "
-                  f"{'-' if c.client_messages is None else c.client_messages:>11}", flush=True)
-    print("view µs/sample: the view's whole CPU (start-up included) over the samples it "
-          "received (states and the rest of the fleet's traffic)")
+                  f"{f'{c.states}/{expected}':>11} {c.view_cpu:>12.3f} {per_sample:>9.1f} "
+                  f"{c.view_total_cpu_s:>14.2f} "
+                  f"{'-' if c.client_messages is None else c.client_messages:>11} "
+                  f"{per_message:>7.1f}", flush=True)
+            if c.dropped:
+                print(f"  the view fell behind and dropped {c.dropped} samples", flush=True)
+    print("µs/sample: the view's CPU per second over the samples it received per second "
+          "(the fleet's whole traffic); µs/msg: the same over the messages the client got; "
+          "view run CPU s: the whole run, start-up included")
     return 0
 
 
