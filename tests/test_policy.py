@@ -57,6 +57,9 @@ END_OK = Decision(Action.END_RUN, report=False, exit_code=EXIT_OK)
         (EndedChild("router", 0), None, "stop", END_FAILED),
         (EndedChild("recorder", KILLED), None, "continue", END_FAILED),
         (EndedChild("recorder", 0), None, "stop", END_FAILED),
+        # the live view is not part of the experiment: named, and the run carries on
+        (EndedChild("view", KILLED), None, "stop", CARRY_ON_REPORTED),
+        (EndedChild("view", 0), None, "stop", CARRY_ON_REPORTED),
     ],
 )
 def test_a_child_that_ended_gets_the_decision_of_the_table(

@@ -26,6 +26,7 @@ from typing import IO, TextIO
 import zenoh
 
 from bus.access import FleetIdentities, write_secure_configs
+from bus.foxglove_server import app_link, check_address, parse_address, ws_url
 from bus.keys import alive_pattern, status_key
 from bus.messages import FleetStatus, MessageError, decode
 from bus.recording import default_log_path
@@ -84,6 +85,8 @@ class LaunchOptions:
     zenoh_config: Path | None = None
     quiet: bool = False
     secure: bool = False
+    foxglove: str | None = None
+    """``HOST:PORT`` of a live view for Foxglove to start as one more child, or None."""
     out: TextIO = field(default_factory=lambda: sys.stdout)
 
 
@@ -307,7 +310,7 @@ class _Fleet:
     def stop_all(self) -> None:
         """Robots and supervisor first, then the recorder (so it has everything), then the
         router."""
-        self.stop(self.by_role("robot", "supervisor"), signal.SIGTERM)
+        self.stop(self.by_role("robot", "supervisor", "view"), signal.SIGTERM)
         self.stop(self.by_role("recorder"), signal.SIGINT)
         self.stop(self.by_role("router"), signal.SIGTERM)
 
@@ -342,6 +345,11 @@ def _child_plans(opts: LaunchOptions, scenario: Scenario, recording_path: Path
     for r in scenario.robots:
         plans.append(_ChildPlan("robot", r.id, f"robot-{r.id}",
                                 ["robot", *scen, "--id", r.id, *connect]))
+    if opts.foxglove is not None:
+        view = ["view", *scen, "--fleet", scenario.name, *connect, "--foxglove", opts.foxglove]
+        if opts.secure or scenario.secure:
+            view.append("--receive-only")
+        plans.append(_ChildPlan("view", "view", "view", view))
     return plans
 
 
@@ -349,6 +357,8 @@ def _resolve(opts: LaunchOptions) -> _Run:
     """The run ``opts`` ask for; writes the ``--secure`` config files, if asked."""
     scenario = load_scenario(opts.scenario_path)
     _check_listen(opts.listen)
+    if opts.foxglove is not None:
+        check_address(opts.foxglove)
     duration_s = opts.duration_s if opts.duration_s is not None else scenario.duration_s
     recording_path = (opts.recording_path if opts.recording_path is not None
                       else default_log_path(scenario.name))
@@ -374,6 +384,10 @@ def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
     if run.secure_configs:
         print(f"secure: the router admits only this run's processes; operator commands need "
               f"--zenoh-config {run.secure_configs['operator']}", file=opts.out)
+    if opts.foxglove is not None:
+        host, port = parse_address(opts.foxglove)  # checked free in _resolve
+        print(f"foxglove: open {ws_url(host, port)} in Foxglove, or {app_link(host, port)}",
+              file=opts.out)
 
 
 def _router_gone(router: _Child, listen: str, t0: float) -> Callable[[], str | None]:
@@ -412,6 +426,8 @@ def _look_at_children(fleet: _Fleet, scenario: Scenario, out: TextIO) -> int | N
         decision = decide(ended, rule, scenario.on_failure)
         if decision.report:
             _report_death(child, out)
+        if child.role == "view":
+            print("the live view is gone; the run carries on without it", file=out)
         if decision.action is Action.RESTART and rule is not None:
             print(f"restarting robot {child.name!r} "
                   f"({child.restarts + 1} of {rule.max_restarts})", file=out)

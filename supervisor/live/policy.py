@@ -31,7 +31,7 @@ EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
 """SIGINT or SIGTERM stopped the run (128 + SIGINT, as a shell reports it)."""
 
-Role = Literal["router", "recorder", "supervisor", "robot"]
+Role = Literal["router", "recorder", "supervisor", "robot", "view"]
 
 
 class Action(enum.Enum):
@@ -78,7 +78,8 @@ def decide(
 
     A robot that exits 0 is done and the run carries on. The supervisor ends the run when
     it exits: with 0 when it did (the run is over), else 1. Without the router or the
-    recorder the run cannot go on, whatever their exit code.
+    recorder the run cannot go on, whatever their exit code. The live view for Foxglove is
+    not part of the experiment: the run carries on without it, and says so.
     """
     failed = ended.exit_code != 0
     if ended.role == "robot":
@@ -90,6 +91,8 @@ def decide(
         if on_failure == "continue":
             return Decision(Action.CARRY_ON, report=True)
         return Decision(Action.END_RUN, report=True, exit_code=EXIT_FAILED)
+    if ended.role == "view":
+        return Decision(Action.CARRY_ON, report=True)
     if ended.role == "supervisor":
         return Decision(Action.END_RUN, report=failed,
                         exit_code=EXIT_FAILED if failed else EXIT_OK)
