@@ -7,6 +7,7 @@ does (``tests/foxglove_client.py``, a real WebSocket client).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -334,7 +335,15 @@ def test_logging_to_a_client_that_stops_reading_drops_and_never_blocks() -> None
             cid = healthy.channel_id("t")
             stuck = _stuck_client(server.port, [cid])
             healthy.subscribe("t")
-            healthy.wait_for(channel.has_sinks, 10.0, "the subscriptions")
+            # has_sinks is already true for the stuck client: wait until the healthy one
+            # gets a probe, so its own subscription is in place before the flood.
+            for probe in range(1000, 1200):
+                channel.log(b'{"probe": true}', log_time=probe)
+                with contextlib.suppress(AssertionError):
+                    healthy.wait_for(lambda: healthy.received("t"), 0.05, "a probe")
+                    break
+            else:
+                raise AssertionError("the healthy client never got a probe in 200 tries")
             blob = b'{"pad": "' + b"x" * 16_000 + b'"}'
             slowest_s = 0.0
             for i in range(600):  # 10 MB
