@@ -31,6 +31,7 @@ __all__ = [
     "KeyKind",
     "alive_key",
     "alive_pattern",
+    "any_fleet_alive_pattern",
     "command_key",
     "fleet_pattern",
     "parse_key",
@@ -117,6 +118,11 @@ def alive_key(fleet: str, role: str, name: str) -> str:
 
 def alive_pattern(fleet: str) -> str:
     return f"{ROOT}/{_checked(fleet, 'fleet')}/alive/**"
+
+
+def any_fleet_alive_pattern() -> str:
+    """The liveliness tokens of every fleet on a router (to find which fleets run there)."""
+    return f"{ROOT}/*/alive/**"
 
 
 def settle_key(fleet: str) -> str:

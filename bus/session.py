@@ -21,6 +21,7 @@ from typing import Any
 
 import zenoh
 
+from bus.endpoints import check_endpoint, plain_zenoh_error
 from robots.errors import FormationError
 
 __all__ = [
@@ -54,7 +55,8 @@ def _base(mode: str, lease_ms: int, extra_config: Path | None) -> zenoh.Config:
         try:
             config = zenoh.Config.from_file(str(extra_config))
         except zenoh.ZError as exc:  # a missing file, or one that does not parse
-            raise SessionError(f"{extra_config}: not a valid zenoh config: {exc}") from None
+            raise SessionError(f"{extra_config}: not a valid zenoh config: "
+                               f"{plain_zenoh_error(exc)}") from None
     else:
         config = zenoh.Config()
     settings: dict[str, Any] = {
@@ -65,8 +67,22 @@ def _base(mode: str, lease_ms: int, extra_config: Path | None) -> zenoh.Config:
         "transport/link/tx/keep_alive": 4,
     }
     for key, value in settings.items():
-        config.insert_json5(key, json.dumps(value))
+        _insert(config, key, value)
     return config
+
+
+def _insert(config: zenoh.Config, key: str, value: object) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise SessionError(f"zenoh config {key}: {plain_zenoh_error(exc)}") from None
+
+
+def _endpoint(text: str) -> str:
+    try:
+        return check_endpoint(text)
+    except ValueError as exc:
+        raise SessionError(f"endpoint {exc}") from None
 
 
 def router_config(
@@ -75,8 +91,8 @@ def router_config(
 ) -> zenoh.Config:
     """A router listening on ``listen`` (e.g. ``tcp/127.0.0.1:7447``)."""
     config = _base("router", lease_ms, extra_config)
-    config.insert_json5("listen/endpoints", json.dumps([listen]))
-    config.insert_json5("timestamping/enabled", json.dumps(True))
+    _insert(config, "listen/endpoints", [_endpoint(listen)])
+    _insert(config, "timestamping/enabled", True)
     return config
 
 
@@ -88,18 +104,21 @@ def client_config(
     and reconnects if it goes away; with ``wait_for_router`` False, opening fails after
     about two seconds instead (for one-shot tools)."""
     config = _base("client", lease_ms, extra_config)
-    config.insert_json5("connect/endpoints", json.dumps([connect]))
-    config.insert_json5("connect/timeout_ms", json.dumps(-1 if wait_for_router else 2000))
-    config.insert_json5("connect/exit_on_failure", json.dumps(not wait_for_router))
-    config.insert_json5(
-        "connect/retry",
-        json.dumps({"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}),
-    )
+    _insert(config, "connect/endpoints", [_endpoint(connect)])
+    _insert(config, "connect/timeout_ms", -1 if wait_for_router else 2000)
+    _insert(config, "connect/exit_on_failure", not wait_for_router)
+    _insert(config, "connect/retry",
+            {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2})
     return config
 
 
 class ShutdownBeforeOpenError(FormationError, InterruptedError):
-    """SIGINT/SIGTERM arrived while the session was still waiting for its router."""
+    """SIGINT/SIGTERM arrived while the session was still waiting for its router;
+    ``signal_name`` says which (``SIGINT`` or ``SIGTERM``)."""
+
+    def __init__(self, message: str, signal_name: str | None = None) -> None:
+        super().__init__(message)
+        self.signal_name = signal_name
 
 
 def _open_interruptibly(
@@ -135,7 +154,8 @@ def _open_interruptibly(
         if shutdown.wait(0.05):
             abandon()
             raise ShutdownBeforeOpenError(
-                f"{shutdown.signal_name} while waiting for the router; nothing was started"
+                f"{shutdown.signal_name} while waiting for the router; nothing was started",
+                shutdown.signal_name,
             )
         if give_up is not None and (reason := give_up()) is not None:
             abandon()
@@ -190,7 +210,7 @@ def open_session(
         session = zenoh.open(config) if shutdown is None else _open_interruptibly(
             config, shutdown, give_up)
     except zenoh.ZError as exc:
-        raise SessionError(f"cannot open zenoh session: {exc}") from None
+        raise SessionError(f"cannot open zenoh session: {plain_zenoh_error(exc)}") from None
     try:
         yield session
     finally:

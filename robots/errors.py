@@ -12,15 +12,28 @@ class FormationError(Exception):
 class ScenarioError(FormationError, ValueError):
     """A scenario file or object that does not describe a valid fleet.
 
-    ``str()`` is the one line shown to users: ``<file>: <field>: <what was expected>``.
+    ``str()`` is one line: ``<file>: <field>: <what was expected>`` (with a count of the
+    other problems, if any); ``lines()`` gives every problem, one line each.
     """
 
-    def __init__(self, source: str, field: str, problem: str) -> None:
+    def __init__(self, source: str, field: str, problem: str,
+                 problems: tuple[tuple[str, str], ...] = ()) -> None:
         self.source = source
         self.field = field
         self.problem = problem
-        where = f"{source}: " if source else ""
-        super().__init__(f"{where}{field}: {problem}" if field else f"{where}{problem}")
+        self.problems = problems or ((field, problem),)
+        """Every (field, problem) found, in the order found."""
+        super().__init__(self._line(field, problem))
+
+    def _line(self, field: str, problem: str) -> str:
+        where = f"{self.source}: " if self.source else ""
+        return f"{where}{field}: {problem}" if field else f"{where}{problem}"
+
+    def lines(self) -> list[str]:
+        """Every problem as ``<file>: <field>: <problem>``, one per line."""
+        if len(self.problems) == 1:
+            return [str(self)]
+        return [self._line(field, problem) for field, problem in self.problems]
 
 
 class LogError(FormationError, ValueError):

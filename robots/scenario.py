@@ -312,11 +312,13 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     except RecursionError:
         raise ScenarioError(source, "", "nested too deeply to be a scenario") from None
     except ValidationError as exc:
-        field, problem = (_one_line(t) for t in _describe(exc.errors()[0]))
-        more = len(exc.errors()) - 1
+        found = tuple(tuple(_one_line(t) for t in _describe(e)) for e in exc.errors())
+        field, problem = found[0]
+        more = len(found) - 1
         if more:
             problem += f" (and {more} more problem{'s' if more > 1 else ''})"
-        raise ScenarioError(source, field, problem) from None
+        raise ScenarioError(source, field, problem,
+                            tuple((f, p) for f, p in found)) from None
 
 
 def load_scenario(path: str | Path | None) -> Scenario:

@@ -1,28 +1,55 @@
 """The ``formation`` command line: argument parsing and dispatch to one module per verb.
 
 Exit status: 0 success, 1 the work failed (a child died, a command was rejected),
-2 bad input (usage, scenario, log file), 130 interrupted (``supervisor.live.policy``
-names them). Errors are one line on stderr, never a traceback.
+2 bad input (usage, scenario, log file, endpoint), 130 interrupted
+(``supervisor.live.policy`` names them), 141 the reader of stdout went away (a pipe into
+``head``). Errors are one line on stderr (a scenario file: one line per problem), never a
+traceback. With ``--json``, stdout holds exactly one JSON document; every line meant for
+a person goes to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.metadata
 import logging
+import math
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
+from bus.endpoints import check_endpoint
 from bus.session import DEFAULT_ENDPOINT, ShutdownBeforeOpenError
 from robots.errors import FormationError, ScenarioError
 from supervisor.live.policy import EXIT_INTERRUPTED, EXIT_OK
 from supervisor.live.shapes import SHAPES
+from supervisor.live.validation import MAX_DURATION_S
 
-__all__ = ["main"]
+__all__ = ["EXIT_BAD_INPUT", "EXIT_BROKEN_PIPE", "build_parser", "main"]
 
 EXIT_BAD_INPUT = 2
-"""A usage error, or a scenario or log file that does not read."""
+"""A usage error, or a scenario, log file or endpoint that does not read."""
+EXIT_BROKEN_PIPE = 128 + 13
+"""stdout was closed by its reader (128 + SIGPIPE, as a shell reports a piped ``head``)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr (no usage block), exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        text = " ".join(message.split())
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: {text} (see {self.prog} --help)\n")
+
+
+class _BadInputError(FormationError, ValueError):
+    """An argument that parses but cannot be used (a value out of range, a missing
+    folder); ``flag`` names the option, as typed on the command line."""
+
+    def __init__(self, flag: str, problem: str) -> None:
+        super().__init__(f"{flag}: {problem}")
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -49,7 +76,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     return run_replay(args.log, rate=args.rate, loop=args.loop, topics=args.topics or [],
                       start_offset_s=args.start_offset_s, fleet=args.fleet,
-                      connect=args.connect, zenoh_config=args.zenoh_config)
+                      connect=args.connect, zenoh_config=args.zenoh_config,
+                      into_live=args.into_live)
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -115,10 +143,78 @@ def _cmd_run(args: argparse.Namespace) -> int:
     ))
 
 
+def _check_finite(flag: str, value: float | None) -> None:
+    if value is not None and not math.isfinite(value):
+        raise _BadInputError(flag, f"{value!r} is not a finite number")
+
+
+def _check_command(args: argparse.Namespace) -> None:
+    """What is wrong with a ``command set``/``shape`` whatever the fleet: the operator's
+    typing, not the fleet's state (the supervisor checks everything again)."""
+    if args.action == "status":
+        return
+    if args.action == "set":
+        _check_finite("--l-m", args.l_m)
+        _check_finite("--phi-deg", args.phi_deg)
+        if args.l_m is None and args.phi_deg is None and args.leader is None:
+            raise _BadInputError("nothing to change",
+                                 "give --l-m, --phi-deg and/or --leader")
+    else:
+        _check_finite("--spacing-m", args.spacing_m)
+        if not args.spacing_m > 0.0:
+            raise _BadInputError("--spacing-m", f"{args.spacing_m:g} m; expected more than 0")
+    _check_finite("--duration-s", args.duration_s)
+    if args.duration_s is not None and not 0.0 < args.duration_s <= MAX_DURATION_S:
+        raise _BadInputError("--duration-s", f"{args.duration_s:g} s; expected more than 0 "
+                                             f"and at most {MAX_DURATION_S:g} s")
+
+
 def _cmd_command(args: argparse.Namespace) -> int:
     from supervisor.live.command_cmd import run_command
 
+    _check_command(args)
     return run_command(args)
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("formation")
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree, not installed
+        return "unknown (not installed)"
+
+
+def _endpoint(text: str) -> str:
+    try:
+        return check_endpoint(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _new_file(text: str) -> Path:
+    """A file to write: its folder must exist (nothing is created on a typo)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder; expected a file path")
+    folder = path.parent
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        raise argparse.ArgumentTypeError(f"{text!r}: its folder {str(folder)!r} {what}")
+    return path
+
+
+def _json_out(text: str) -> Path:
+    return Path(text) if text == "-" else _new_file(text)
+
+
+def _plots_folder(text: str) -> Path:
+    """A folder for figures: created if missing, but its parent must exist."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a file; expected a folder for the PNGs")
+    if not path.exists() and not path.parent.is_dir():
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: its parent folder {str(path.parent)!r} does not exist")
+    return path
 
 
 def _any_float(text: str) -> float:
@@ -140,16 +236,20 @@ def _positive_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="formation",
         description="Leader-follower formation control of differential-drive robots.",
+        epilog="Exit status: 0 done, 1 the work failed, 2 bad input, 130 interrupted. With "
+               "--json, stdout holds one JSON document and nothing else.",
     )
+    parser.add_argument("--version", action="version", version=f"formation {_version()}")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="COMMAND")
 
     p = sub.add_parser("simulate", help="simulate a scenario in one process (the ideal system)")
     p.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (default: the paper)")
-    p.add_argument("--out", type=Path,
-                   help="recording to write (default: logs/<fleet>-sim-<UTC>.mcap)")
+    p.add_argument("--out", type=_new_file,
+                   help="recording to write, in an existing folder (default: "
+                        "logs/<fleet>-sim-<UTC>.mcap, logs/ created if missing)")
     p.add_argument("--sampled", action="store_true",
                    help="hold each command for a control period (the lockstep reference)")
     p.add_argument("--duration-s", type=_positive_float, help="override the scenario's duration")
@@ -157,8 +257,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("analyze", help="formation error figures of a recording")
     p.add_argument("log", type=Path, help="MCAP recording")
-    p.add_argument("--json", type=Path, help="also write the report as JSON here ('-' = stdout)")
-    p.add_argument("--plots", type=Path, help="write the paper's figures as PNGs into this folder")
+    p.add_argument("--json", type=_json_out, metavar="PATH",
+                   help="also write the report as JSON here, in an existing folder; '-' = "
+                        "stdout, and then the tables go to stderr")
+    p.add_argument("--plots", type=_plots_folder, metavar="FOLDER",
+                   help="write the paper's figures as PNGs into this folder (created if "
+                        "missing; its parent must exist)")
     p.add_argument("--against-ideal", action="store_true",
                    help="re-simulate the stored scenario and report the difference")
     p.set_defaults(func=_cmd_analyze)
@@ -173,18 +277,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("repair", help="write a valid MCAP file of what can be read of a "
                                       "truncated or corrupt recording")
     p.add_argument("log", type=Path, help="MCAP recording to read")
-    p.add_argument("out", type=Path, metavar="OUT.mcap", help="repaired recording to write")
+    p.add_argument("out", type=_new_file, metavar="OUT.mcap",
+                   help="repaired recording to write, in an existing folder")
     p.set_defaults(func=_cmd_repair)
 
     p = sub.add_parser("export", help="a copy of a recording with Foxglove 3D messages added")
     p.add_argument("log", type=Path, help="MCAP recording")
-    p.add_argument("--foxglove", type=Path, required=True, metavar="OUT.mcap",
-                   help="write the recording plus foxglove.FrameTransform/SceneUpdate here")
+    p.add_argument("--foxglove", type=_new_file, required=True, metavar="OUT.mcap",
+                   help="write the recording plus foxglove.FrameTransform/SceneUpdate here "
+                        "(in an existing folder)")
     p.set_defaults(func=_cmd_export)
 
     def network(p: argparse.ArgumentParser, connect: bool = True) -> None:
         if connect:
             p.add_argument("--connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                           type=_endpoint,
                            help=f"router endpoint (default {DEFAULT_ENDPOINT})")
         p.add_argument("--zenoh-config", type=Path, metavar="FILE",
                        help="zenoh JSON5 config to start from (TLS, access control, ...)")
@@ -196,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recording to write (default: logs/<fleet>-<UTC>.mcap)")
     p.add_argument("--lockstep", action="store_true",
                    help="the supervisor advances ticks; equals simulate --sampled")
-    p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT", type=_endpoint,
                    help=f"router endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.add_argument("--secure", action="store_true",
@@ -205,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("router", help="a zenoh router for the fleet")
-    p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT", type=_endpoint,
                    help=f"endpoint to listen on (default {DEFAULT_ENDPOINT})")
     network(p, connect=False)
     p.set_defaults(func=_cmd_router)
@@ -235,17 +342,20 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--phi-deg", type=_any_float, help="desired bearing phi* (degrees)")
     a.add_argument("--duration-s", type=_any_float, help="blend duration (default 5 s)")
     a.add_argument("--leader", help="follow this robot instead")
-    a.add_argument("--json", action="store_true", help="print the whole reply as JSON")
+    a.add_argument("--json", action="store_true",
+                   help="print the whole reply as JSON on stdout (the verdict on stderr)")
     a = actions.add_parser("shape", help="arrange every follower in a shape")
     a.add_argument("shape", choices=SHAPES)
     a.add_argument("--spacing-m", type=_any_float, required=True, help="spacing (m)")
     a.add_argument("--duration-s", type=_any_float, help="blend duration (default 5 s)")
     a.add_argument("--root", help="the fleet leader to arrange around (default: the first)")
-    a.add_argument("--json", action="store_true", help="print the whole reply as JSON")
+    a.add_argument("--json", action="store_true",
+                   help="print the whole reply as JSON on stdout (the verdict on stderr)")
     a = actions.add_parser("status", help="every robot: alive, mode, leader, reference, error")
     a.add_argument("--json", action="store_true", help="machine-readable output")
     for a in actions.choices.values():
-        a.add_argument("--fleet", default="paper", help="fleet name (default: paper)")
+        a.add_argument("--fleet", help="fleet name (default: the one fleet alive on the "
+                                       "router; with several, they are listed)")
         network(a)
     p.set_defaults(func=_cmd_command)
 
@@ -259,11 +369,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-offset-s", type=_any_float, default=0.0,
                    help="skip this many seconds from the start of the recording")
     p.add_argument("--fleet", help="publish under this fleet name instead of the recorded one")
+    p.add_argument("--into-live", action="store_true",
+                   help="publish even though the target fleet is running (its live keys "
+                        "and recording get the replayed messages too)")
     network(p)
     p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("record", help="record a fleet's traffic to MCAP")
-    p.add_argument("out", type=Path, metavar="OUT.mcap")
+    p.add_argument("out", type=Path, metavar="OUT.mcap",
+                   help="recording to write (a missing folder is created)")
     p.add_argument("--fleet", help="fleet name (default: paper)")
     network(p)
     p.set_defaults(func=_cmd_record)
@@ -278,26 +392,58 @@ def _configure_logging(verb: str) -> None:
     )
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.verb in {"router", "robot", "supervisor", "record"}:
-        _configure_logging(args.verb)
+def _say(verb: str, line: str) -> None:
+    print(f"formation {verb}: {line}", file=sys.stderr)
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: point stdout at /dev/null, so the flush at exit cannot fail
+    again (and print 'Exception ignored')."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+
+
+def _run(args: argparse.Namespace) -> int:
+    verb: str = args.verb if getattr(args, "action", None) is None else (
+        f"{args.verb} {args.action}")
     try:
         code: int = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit
     except ShutdownBeforeOpenError as exc:
-        print(f"formation {args.verb}: {exc}", file=sys.stderr)
+        _say(verb, str(exc))
         sys.stderr.flush()
-        sys.stdout.flush()
-        # The opener thread is still inside zenoh.open; end without waiting for it.
-        os._exit(EXIT_OK)
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
+        # A signal from a person (SIGINT) is an interruption; SIGTERM is how the launcher
+        # stops its children, a clean end. The opener thread is still inside zenoh.open:
+        # end without waiting for it.
+        os._exit(EXIT_INTERRUPTED if exc.signal_name == "SIGINT" else EXIT_OK)
+    except ScenarioError as exc:
+        for line in exc.lines():
+            _say(verb, line)
+        return EXIT_BAD_INPUT
     except FormationError as exc:
-        print(f"formation {args.verb}: {exc}", file=sys.stderr)
+        _say(verb, " ".join(str(exc).split()))
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print(f"formation {args.verb}: interrupted", file=sys.stderr)
+        _say(verb, "interrupted")
         return EXIT_INTERRUPTED
     return code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``formation`` with ``argv`` (default: the process's arguments); the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.verb in {"router", "robot", "supervisor", "record", "replay"}:
+        _configure_logging(args.verb)
+    try:
+        return _run(args)
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ FLOORS: dict[str, int] = {
 PURE_PACKAGES = ("robots",)
 """Packages whose own modules are all pure (subpackages are not included)."""
 PURE_MODULES = (
+    "bus.endpoints",
     "bus.impairment",
     "bus.keys",
     "bus.messages",

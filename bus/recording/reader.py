@@ -1,5 +1,6 @@
 """Reading a formation recording front to back, keeping everything before a cut or
-damage: messages with their channel, schemas, channels and metadata records."""
+damage (or, with ``skip_damage``, every chunk that checks out, after it too): messages
+with their channel, schemas, channels and metadata records."""
 
 from __future__ import annotations
 
@@ -7,7 +8,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.records import Channel, Footer, Metadata, Schema
+from mcap.reader import make_reader
+from mcap.records import Channel, Footer, McapRecord, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from pydantic import BaseModel
@@ -15,11 +17,23 @@ from pydantic import BaseModel
 from bus.keys import parse_key
 from bus.messages import MESSAGE_TYPES, Message, decode, schema_name
 from bus.recording.integrity import MCAP_MAGIC, MCAP_READ_ERRORS, LogStatus, read_outcome
+from bus.recording.salvage import Damage, salvage_records
 from bus.recording.writer import SCENARIO_METADATA
 from robots.errors import LogError
 from robots.scenario import Scenario
 
 __all__ = ["LogReader", "LoggedMessage", "message_type_for_topic"]
+
+
+_SILENT_ERRORS = {"EndOfFile": "the file ends in the middle of a record"}
+"""What an error the ``mcap`` package raises without a message means."""
+
+
+def _describe(exc: BaseException) -> str:
+    """``<error type>: <what happened>``, never with an empty reason."""
+    name = type(exc).__name__
+    text = str(exc).strip() or _SILENT_ERRORS.get(name, "no reason given by the mcap reader")
+    return f"{name}: {text}"
 
 
 def message_type_for_topic(topic: str) -> type[Message] | None:
@@ -54,18 +68,26 @@ class LogReader:
     """Reads a recording front to back, tolerating a file cut short or corrupt at the end.
 
     Iterate ``messages()`` once; afterwards ``truncated`` tells whether the file ended
-    before its footer (a crashed writer), ``problem`` what stopped the read, and
-    ``schemas``, ``channels`` and ``metadata`` hold what was seen. Messages come in file
-    order, which for formation logs is receipt (log-time) order.
+    before its footer (a crashed writer), ``problem`` what stopped the read (or, with
+    ``skip_damage``, the first damage), and ``schemas``, ``channels`` and ``metadata``
+    hold what was seen. Messages come in file order, which for formation logs is receipt
+    (log-time) order.
+
+    By default the read ends at the first damage. With ``skip_damage`` it goes on past
+    it (``bus.recording.salvage``): every chunk that checks out is read, ``damage`` lists
+    the byte ranges skipped, and channels declared only in a lost chunk are taken from
+    the file's summary when it has a readable one.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, skip_damage: bool = False) -> None:
         self.path = Path(path)
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.truncated = False
         self.problem: str | None = None
+        self.skip_damage = skip_damage
+        self.damage: list[Damage] = []
         if not self.path.is_file():
             raise LogError(f"{self.path}: no such file")
         with self.path.open("rb") as f:
@@ -75,6 +97,9 @@ class LogReader:
 
     def messages(self) -> Iterator[LoggedMessage]:
         """Every complete message, in file order."""
+        if self.skip_damage:
+            yield from self._salvaged()
+            return
         footer_seen = False
         with self.path.open("rb") as f:
             # CRCs catch chunks damaged in place; no record can be longer than the file.
@@ -106,11 +131,62 @@ class LogReader:
                     elif isinstance(record, Footer):
                         footer_seen = True
             except MCAP_READ_ERRORS as exc:  # damage ends the readable part
-                self.problem = f"{type(exc).__name__}: {exc}"
+                self.problem = _describe(exc)
         if not footer_seen:
             self.truncated = True
             if self.problem is None:
                 self.problem = "file ends before its footer"
+
+    def _salvaged(self) -> Iterator[LoggedMessage]:
+        self._channels_from_summary()
+        footer_seen = False
+        for item in salvage_records(self.path):
+            if isinstance(item, Damage):
+                self.damage.append(item)
+                if self.problem is None:
+                    self.problem = item.reason
+                continue
+            message = self._take(item)
+            if message is not None:
+                yield message
+            footer_seen = footer_seen or isinstance(item, Footer)
+        if not footer_seen:
+            self.truncated = True
+            if self.problem is None:
+                self.problem = "file ends before its footer"
+
+    def _take(self, record: McapRecord) -> LoggedMessage | None:
+        """Note a schema, channel or metadata record; a message as a ``LoggedMessage``."""
+        if isinstance(record, McapMessage):
+            channel = self.channels.get(record.channel_id)
+            if channel is None:
+                return None
+            schema = self.schemas.get(channel.schema_id)
+            return LoggedMessage(
+                topic=channel.topic, schema_name=schema.name if schema else "",
+                channel_id=record.channel_id, log_time_ns=record.log_time,
+                publish_time_ns=record.publish_time, sequence=record.sequence,
+                data=bytes(record.data),
+            )
+        if isinstance(record, Schema):
+            self.schemas[record.id] = record
+        elif isinstance(record, Channel):
+            self.channels[record.id] = record
+        elif isinstance(record, Metadata):
+            self.metadata[record.name] = dict(record.metadata)
+        return None
+
+    def _channels_from_summary(self) -> None:
+        """Schemas and channels from the summary section, if the file has one that reads
+        (a chunk lost to damage may have been the one declaring a channel)."""
+        try:
+            with self.path.open("rb") as f:
+                summary = make_reader(f).get_summary()
+        except MCAP_READ_ERRORS:
+            return
+        if summary is not None:
+            self.schemas.update(summary.schemas)
+            self.channels.update(summary.channels)
 
     def status(self) -> tuple[LogStatus, str | None]:
         """How the read ended (``complete``, ``truncated`` or ``corrupt``) and what stopped

@@ -1,8 +1,14 @@
 """``formation command``: change a running formation, or ask for its health, in one command.
 
 A request is a zenoh query to the supervisor; its reply says accepted (with the sim time
-at which the change starts) or rejected (with the reason). Values are sent as typed, so
-the supervisor, not this client, is the one place that validates them.
+at which the change starts) or rejected (with the reason). Values are sent as typed
+(``supervisor.cli`` has already refused what is wrong whatever the fleet, a NaN or
+nothing to change), so the supervisor is the one place that judges them against the
+fleet. Without ``--fleet``, the fleets alive on the router are found by their liveliness
+tokens: the only one is used, several are listed.
+
+With ``--json``, stdout holds the reply as one JSON document and the verdict line goes to
+stderr; without, the verdict (``accepted: ...`` / ``rejected: ...``) is on stdout.
 """
 
 from __future__ import annotations
@@ -10,27 +16,54 @@ from __future__ import annotations
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any, TextIO
+
+import zenoh
 
 from bus.keys import request_key, status_key
 from bus.messages import CommandReply, FleetStatus, MessageError, decode
+from bus.presence import alive_roles
 from bus.session import SessionError, client_config, open_session
 
-__all__ = ["REPLY_TIMEOUT_S", "print_status", "run_command"]
+__all__ = ["REPLY_TIMEOUT_S", "flag_names", "print_status", "run_command"]
 
 REPLY_TIMEOUT_S = 5.0
 
+_FLAGS = {"l_m": "--l-m", "phi": "--phi-deg", "phi_rad": "--phi-deg",
+          "duration_s": "--duration-s", "spacing_m": "--spacing-m", "leader": "--leader",
+          "root": "--root"}
+"""Request fields by the command-line flag that sets them."""
 
-def _query(connect: str, key: str, payload: bytes | None, zenoh_config: Path | None
-           ) -> bytes | None:
-    config = client_config(connect, extra_config=zenoh_config, wait_for_router=False)
-    with open_session(config) as session:
-        replies = session.get(key, payload=payload, timeout=REPLY_TIMEOUT_S)
-        for reply in replies:
-            if reply.ok is not None:
-                data: bytes = reply.ok.payload.to_bytes()
-                return data
+
+def flag_names(reason: str) -> str:
+    """``reason`` (the supervisor's words) with a leading request field named as the
+    flag that sets it: ``l_m: 0.05 m is below ...`` becomes ``--l-m: 0.05 m ...``."""
+    head, sep, rest = reason.partition(": ")
+    field = head.split(" ", 1)[0]
+    if sep and field in _FLAGS:
+        return f"{_FLAGS[field]}{head[len(field):]}{sep}{rest}"
+    return reason
+
+
+class _NoFleetError(Exception):
+    """No fleet, or more than one, to talk to; the message says which."""
+
+
+def _pick_fleet(session: zenoh.Session, connect: str) -> str:
+    fleets = {f: roles for f, roles in alive_roles(session).items() if "supervisor" in roles}
+    if len(fleets) == 1:
+        return next(iter(fleets))
+    if not fleets:
+        raise _NoFleetError(f"no fleet with a supervisor is alive on the router at {connect}")
+    raise _NoFleetError(f"{len(fleets)} fleets are alive on the router at {connect}: "
+                        f"{', '.join(sorted(fleets))}; choose one with --fleet")
+
+
+def _query(session: zenoh.Session, key: str, payload: bytes | None) -> bytes | None:
+    for reply in session.get(key, payload=payload, timeout=REPLY_TIMEOUT_S):
+        if reply.ok is not None:
+            data: bytes = reply.ok.payload.to_bytes()
+            return data
     return None
 
 
@@ -74,23 +107,34 @@ def print_status(status: FleetStatus, out: TextIO) -> None:
 
 
 def run_command(args: Any, out: TextIO | None = None) -> int:
-    """Carry out ``formation command ...``; 0 accepted (or status shown), 1 rejected or no
-    answer."""
+    """Carry out ``formation command ...``; 0 accepted (or status shown), 1 rejected, no
+    answer, or no single fleet to ask."""
     out = out if out is not None else sys.stdout
-    fleet: str = args.fleet
+    fleet: str | None = args.fleet
+    config = client_config(args.connect, extra_config=args.zenoh_config, wait_for_router=False)
     try:
-        if args.action == "status":
-            data = _query(args.connect, status_key(fleet), None, args.zenoh_config)
-        else:
-            payload = json.dumps(_request_json(args)).encode()
-            data = _query(args.connect, request_key(fleet), payload, args.zenoh_config)
+        with open_session(config) as session:
+            if fleet is None:
+                fleet = _pick_fleet(session, args.connect)
+            if args.action == "status":
+                data = _query(session, status_key(fleet), None)
+            else:
+                data = _query(session, request_key(fleet),
+                              json.dumps(_request_json(args)).encode())
+            others = [] if data is not None else sorted(
+                f for f, roles in alive_roles(session).items()
+                if f != fleet and "supervisor" in roles)
     except SessionError as exc:
         print(f"formation command: cannot reach the router at {args.connect}: {exc}",
               file=sys.stderr)
         return 1
+    except _NoFleetError as exc:
+        print(f"formation command: {exc}", file=sys.stderr)
+        return 1
     if data is None:
+        hint = f"; fleets alive there: {', '.join(others)}" if others else ""
         print(f"formation command: no supervisor of fleet {fleet!r} answered within "
-              f"{REPLY_TIMEOUT_S:g} s at {args.connect}", file=sys.stderr)
+              f"{REPLY_TIMEOUT_S:g} s at {args.connect}{hint}", file=sys.stderr)
         return 1
     try:
         if args.action == "status":
@@ -105,11 +149,14 @@ def run_command(args: Any, out: TextIO | None = None) -> int:
         print(f"formation command: the supervisor's answer does not validate: {exc}",
               file=sys.stderr)
         return 1
-    if getattr(args, "json", False):
+    as_json = bool(getattr(args, "json", False))
+    if as_json:
         print(reply.model_dump_json(indent=2), file=out)
+    verdict = sys.stderr if as_json else out
     if reply.accepted:
         robots = ", ".join(c.robot_id for c in reply.commands)
-        print(f"accepted: starts at sim time {reply.start_s:.2f} s ({robots})", file=out)
+        print(f"accepted: starts at sim time {reply.start_s:.2f} s ({robots})", file=verdict)
         return 0
-    print(f"rejected: {reply.reason}", file=out)
+    print(f"rejected: {flag_names(reply.reason or 'no reason given')}", file=verdict)
     return 1
+

@@ -48,12 +48,18 @@ class Progress:
         if elapsed < self._delay_s or now - self._last < self._interval_s:
             return
         self._last = now
-        pct = 100.0 * done / total if total > 0 else 100.0
-        line = (
-            f"{self._label}: {done:,.1f}/{total:,.1f}{self._unit} ({pct:3.0f}%)"
-            f"  {elapsed:.1f} s{('  ' + extra) if extra else ''}"
-        )
         self._shown = True
+        self._write(self.line(done, total, elapsed, extra))
+
+    def line(self, done: float, total: float, elapsed_s: float, extra: str = "") -> str:
+        """The progress text: counts (ints) as whole numbers, amounts (floats) to 0.1."""
+        pct = 100.0 * done / total if total > 0 else 100.0
+        counts = isinstance(done, int) and isinstance(total, int)
+        shown = f"{done:,}/{total:,}" if counts else f"{done:,.1f}/{total:,.1f}"
+        return (f"{self._label}: {shown}{self._unit} ({pct:3.0f}%)"
+                f"  {elapsed_s:.1f} s{('  ' + extra) if extra else ''}")
+
+    def _write(self, line: str) -> None:
         if self._tty:
             self._stream.write("\r\x1b[2K" + line)
         else:

@@ -1,4 +1,9 @@
-"""``formation replay``: republish a recording on a live zenoh network at any speed."""
+"""``formation replay``: republish a recording on a live zenoh network at any speed.
+
+A replay onto the keys of a fleet that is running (a supervisor or robot of it alive on
+the router) would mix old states into the live ones, and into the live recording: it is
+refused unless asked for with ``into_live``.
+"""
 
 from __future__ import annotations
 
@@ -12,12 +17,42 @@ import numpy as np
 import zenoh
 
 from bus.keys import parse_key, settle_key
+from bus.presence import running_fleets
 from bus.recording import LogReader
 from bus.recording.replay import ReplayPlan, replay
 from bus.session import ShutdownFlag, client_config, open_session
 from supervisor.offline.progress import Progress
 
-__all__ = ["run_replay"]
+__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "run_replay", "target_fleets"]
+
+EXIT_INTERRUPTED = 130
+"""SIGINT/SIGTERM ended the replay (128 + SIGINT)."""
+EXIT_REFUSED = 1
+"""The replay was refused: its target fleet is running."""
+
+
+def target_fleets(plan: ReplayPlan) -> list[str]:
+    """The fleets whose keys the replay publishes on, sorted."""
+    fleets = set()
+    for m in plan.messages:
+        info = parse_key(plan.key_for(m.topic))
+        if info is not None:
+            fleets.add(info.fleet)
+    return sorted(fleets)
+
+
+def _live_refusal(session: zenoh.Session, fleets: Sequence[str]) -> str | None:
+    """Why the replay must not go on (a target fleet runs), or None."""
+    running = {}
+    for fleet in fleets:
+        running.update(running_fleets(session, fleet))
+    if not running:
+        return None
+    named = ", ".join(f"{f!r} ({', '.join(sorted(roles))} alive)"
+                      for f, roles in sorted(running.items()))
+    return (f"fleet {named} is running on this router: the replay would publish onto its "
+            "live keys (and into its recording); replay onto another fleet name with "
+            "--fleet NAME, or add --into-live to do it anyway")
 
 
 def _settle_key_for(plan: ReplayPlan) -> str:
@@ -31,6 +66,7 @@ def _settle_key_for(plan: ReplayPlan) -> str:
 def run_replay(
     log_path: Path, *, rate: float, loop: bool, topics: Sequence[str], start_offset_s: float,
     fleet: str | None, connect: str, zenoh_config: Path | None = None,
+    into_live: bool = False,
 ) -> int:
     reader = LogReader(log_path)
     messages = list(reader.messages())
@@ -45,8 +81,6 @@ def run_replay(
     span_s = (plan.messages[-1].log_time_ns - plan.messages[0].log_time_ns) / 1e9
     pace = "as fast as possible" if rate == 0 else f"at {rate:g}x ({span_s / rate:.2f} s)"
     where = f" onto fleet {fleet!r}" if fleet else ""
-    print(f"replaying {len(plan.messages)} messages spanning {span_s:.2f} s {pace}{where} "
-          f"via {connect}")
     shutdown = ShutdownFlag()
     publishers: dict[str, zenoh.Publisher] = {}
     all_late: list[int] = []
@@ -55,6 +89,11 @@ def run_replay(
     # The publishers are undeclared before the session settles and closes.
     with (open_session(config, shutdown, settle_on=_settle_key_for(plan)) as session,
           ExitStack() as declarations):
+        if not into_live and (why := _live_refusal(session, target_fleets(plan))):
+            print(f"formation replay: refused: {why}", file=sys.stderr)
+            return EXIT_REFUSED
+        print(f"replaying {len(plan.messages):,} messages spanning {span_s:.2f} s {pace}"
+              f"{where} via {connect}")
 
         def publish(key: str, data: bytes) -> None:
             pub = publishers.get(key)
@@ -75,10 +114,10 @@ def run_replay(
             if not loop or shutdown.requested:
                 break
     sent = len(all_late)
-    print(f"sent {sent} messages in {rounds} pass{'es' if rounds != 1 else ''}"
+    print(f"sent {sent:,} messages in {rounds} pass{'es' if rounds != 1 else ''}"
           f"{' (interrupted)' if shutdown.requested else ''}")
     if rate > 0 and all_late:
         ms = np.asarray(all_late, dtype=np.float64) / 1e6
         print(f"lateness against the schedule: p50 {np.percentile(ms, 50):.3f} ms, "
               f"p99 {np.percentile(ms, 99):.3f} ms, max {ms.max():.3f} ms")
-    return 130 if shutdown.requested else 0
+    return EXIT_INTERRUPTED if shutdown.requested else 0
