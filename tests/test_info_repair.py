@@ -399,15 +399,22 @@ def _garbage(n_bytes: int, seed: int) -> bytes:
     return np.random.default_rng(seed).bytes(n_bytes)
 
 
+def _all_but_chunk(layout: _Layout, k: int) -> list[_Stored]:
+    """The messages of every chunk but chunk ``k``, in file order."""
+    through = layout.messages_through
+    return layout.messages[: through[k - 1]] + layout.messages[through[k]:]
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3])
-def test_garbage_inserted_into_a_chunk_stops_the_read_at_that_chunk(
+def test_garbage_inserted_into_a_chunk_loses_that_chunk_only(
     tmp_path: Path, seed: int
 ) -> None:
     layout = _flushed_log()
     k = 2
     at = (layout.chunk_starts[k] + layout.chunk_ends[k]) // 2
     src = _write(tmp_path, layout.data[:at] + _garbage(37, seed) + layout.data[at:])
-    kept = layout.messages[: layout.messages_through[k - 1]]
+    kept = _all_but_chunk(layout, k)
+    assert len(kept) < len(layout.messages)
     info = log_info(src)
     assert info.status == "corrupt" and info.problem
     assert info.message_count == len(kept)
@@ -416,12 +423,14 @@ def test_garbage_inserted_into_a_chunk_stops_the_read_at_that_chunk(
     _assert_repaired(tmp_path / "repaired.mcap", kept, set(layout.metadata_ends))
 
 
-def test_garbage_between_two_chunks_keeps_the_chunks_before_it(tmp_path: Path) -> None:
+def test_garbage_between_two_chunks_keeps_the_chunks_before_and_after_it(
+    tmp_path: Path,
+) -> None:
     layout = _flushed_log()
     k = 3
     at = layout.chunk_starts[k + 1]
     src = _write(tmp_path, layout.data[:at] + _garbage(100, 9) + layout.data[at:])
-    kept = layout.messages[: layout.messages_through[k]]
+    kept = layout.messages
     info = log_info(src)
     assert info.status == "corrupt"
     assert info.message_count == len(kept)
@@ -448,13 +457,13 @@ def _silently_corrupted(layout: _Layout, k: int) -> bytes:
     raise AssertionError("no silent corruption found")
 
 
-def test_a_chunk_altered_in_place_is_not_recovered(tmp_path: Path) -> None:
+def test_a_chunk_altered_in_place_is_not_recovered_but_the_others_are(tmp_path: Path) -> None:
     layout = _flushed_log()
     k = 2
     src = _write(tmp_path, _silently_corrupted(layout, k))
     info = log_info(src, full_scan=True)
     assert info.status == "corrupt"
-    assert info.message_count == layout.messages_through[k - 1]
+    assert info.message_count == len(_all_but_chunk(layout, k))
 
 
 # --- bad input ----------------------------------------------------------------------

@@ -9,6 +9,7 @@ record.
 
 * ``writer``: ``LogWriter``, the file's names (profile, metadata keys).
 * ``reader``: ``LogReader``, front to back, tolerating a file cut short or damaged.
+* ``salvage``: the records of a damaged file that check out, past the damage.
 * ``integrity``: whether a file is whole (magic, header, footer, summary and chunk
   checks) and how a read of it ended.
 * ``copier``: ``LogCopier``, what ``repair`` and ``export`` copy with.
@@ -18,11 +19,13 @@ record.
 
 from bus.recording.copier import LogCopier
 from bus.recording.integrity import (
+    CHUNK_CHECK_BUDGET_BYTES,
     MCAP_MAGIC,
     MCAP_READ_ERRORS,
     LogStatus,
     TrustedSummary,
     check_log_start,
+    chunk_crcs_match,
     trusted_summary,
 )
 from bus.recording.reader import LoggedMessage, LogReader, message_type_for_topic
@@ -35,6 +38,7 @@ from bus.recording.writer import (
 )
 
 __all__ = [
+    "CHUNK_CHECK_BUDGET_BYTES",
     "INVALID_METADATA_KEY",
     "MCAP_MAGIC",
     "MCAP_READ_ERRORS",
@@ -47,6 +51,7 @@ __all__ = [
     "LoggedMessage",
     "TrustedSummary",
     "check_log_start",
+    "chunk_crcs_match",
     "default_log_path",
     "message_type_for_topic",
     "trusted_summary",

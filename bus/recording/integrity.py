@@ -21,20 +21,22 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import FOOTER_SIZE, McapReader, make_reader
-from mcap.records import Footer, Header, Metadata, Statistics
-from mcap.stream_reader import MAGIC_SIZE, CRCValidationError
+from mcap.records import Chunk, Footer, Header, Metadata, Statistics
+from mcap.stream_reader import MAGIC_SIZE, CRCValidationError, get_chunk_data_stream
 from mcap.summary import Summary
 from mcap.writer import MCAP0_MAGIC
 
 from robots.errors import LogError
 
 __all__ = [
+    "CHUNK_CHECK_BUDGET_BYTES",
     "MCAP_MAGIC",
     "MCAP_READ_ERRORS",
     "RECORD_PREFIX_BYTES",
     "LogStatus",
     "TrustedSummary",
     "check_log_start",
+    "chunk_crcs_match",
     "ends_with_magic",
     "read_outcome",
     "trusted_summary",
@@ -240,3 +242,26 @@ def _checked_summary(f: IO[bytes], size: int) -> TrustedSummary | None:
     if len(metadata) != stats.metadata_count:
         return None
     return TrustedSummary(reader, summary, stats, metadata)
+
+
+CHUNK_CHECK_BUDGET_BYTES = 256 * 2**20
+"""Most uncompressed chunk bytes ``chunk_crcs_match`` decompresses (about a second)."""
+
+
+def chunk_crcs_match(trusted: TrustedSummary, f: IO[bytes],
+                     budget_bytes: int = CHUNK_CHECK_BUDGET_BYTES) -> bool | None:
+    """Whether every chunk the summary indexes decompresses and matches its CRC (chunks
+    without one only decompress); None, without reading any, when they hold more than
+    ``budget_bytes`` uncompressed."""
+    indexes = trusted.summary.chunk_indexes
+    if sum(i.uncompressed_size for i in indexes) > budget_bytes:
+        return None
+    try:
+        for index in indexes:
+            f.seek(index.chunk_start_offset + RECORD_PREFIX_BYTES)
+            body = f.read(index.chunk_length - RECORD_PREFIX_BYTES)
+            get_chunk_data_stream(Chunk.read(ReadDataStream(io.BytesIO(body))),
+                                  validate_crc=True)
+    except MCAP_READ_ERRORS:
+        return False
+    return True

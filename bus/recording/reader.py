@@ -8,7 +8,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.reader import make_reader
 from mcap.records import Channel, Footer, McapRecord, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
@@ -152,8 +151,8 @@ class LogReader:
             footer_seen = footer_seen or isinstance(item, Footer)
         if not footer_seen:
             self.truncated = True
-            if self.problem is None:
-                self.problem = "file ends before its footer"
+            if self.problem is None:  # the file ends where a record would start
+                self.problem = f"EndOfFile: {_SILENT_ERRORS['EndOfFile']}"
 
     def _take(self, record: McapRecord) -> LoggedMessage | None:
         """Note a schema, channel or metadata record; a message as a ``LoggedMessage``."""
@@ -177,16 +176,11 @@ class LogReader:
         return None
 
     def _channels_from_summary(self) -> None:
-        """Schemas and channels from the summary section, if the file has one that reads
-        (a chunk lost to damage may have been the one declaring a channel)."""
-        try:
-            with self.path.open("rb") as f:
-                summary = make_reader(f).get_summary()
-        except MCAP_READ_ERRORS:
-            return
-        if summary is not None:
-            self.schemas.update(summary.schemas)
-            self.channels.update(summary.channels)
+        """Schemas and channels outside chunks (the summary section's), found by a pass
+        that jumps over chunks: a lost chunk may have been the one declaring a channel."""
+        for item in salvage_records(self.path, decode_chunks=False):
+            if isinstance(item, Schema | Channel):
+                self._take(item)
 
     def status(self) -> tuple[LogStatus, str | None]:
         """How the read ended (``complete``, ``truncated`` or ``corrupt``) and what stopped

@@ -7,6 +7,10 @@ prefix that is not one (an unknown opcode, a length past the end of the file) st
 search for the next chunk that checks out: the byte ``0x06`` followed by a chunk whose
 fields agree with its length, whose data decompresses to its stated size and matches its
 CRC. Outside chunks, after damage, nothing but such a chunk is trusted.
+
+A first pass with ``decode_chunks=False`` is nearly free (chunks are jumped over by their
+length, checked by shape only): it finds the schemas and channels of the summary section,
+which a damaged chunk may have been the only other place to declare.
 """
 
 from __future__ import annotations
@@ -50,11 +54,14 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def _parse(opcode: int, body: bytes) -> list[McapRecord]:
-    """The records one top-level record holds (a chunk: the records inside, CRC checked);
-    [] for records a reader of messages does not need. Raises one of MCAP_READ_ERRORS."""
+def _parse(opcode: int, body: bytes, decode_chunks: bool = True) -> list[McapRecord]:
+    """The records one top-level record holds (a chunk: the records inside, CRC checked,
+    or none unless ``decode_chunks``); [] for records a reader of messages does not need.
+    Raises one of MCAP_READ_ERRORS."""
     stream = ReadDataStream(io.BytesIO(body))
     if opcode == Opcode.CHUNK:
+        if not decode_chunks:
+            return []
         chunk = Chunk.read(stream)
         return list(breakup_chunk(chunk, validate_crc=True))
     if opcode == Opcode.SCHEMA:
@@ -88,22 +95,24 @@ def _looks_like_chunk(data: mmap.mmap, at: int, size: int) -> bool:
     return bool(records_length == length - (_CHUNK_FIXED_BYTES + 4 + n + 8))
 
 
-def _next_chunk(data: mmap.mmap, start: int, size: int) -> tuple[int, list[McapRecord]] | None:
-    """The first chunk at or after ``start`` that checks out, with its records."""
+def _next_chunk(data: mmap.mmap, start: int, size: int, decode_chunks: bool
+                ) -> tuple[int, list[McapRecord]] | None:
+    """The first chunk at or after ``start`` that checks out, with its records (by shape
+    only, and no records, unless ``decode_chunks``)."""
     at = data.find(b"\x06", start)
     while at != -1:
         if _looks_like_chunk(data, at, size):
             (length,) = struct.unpack_from("<Q", data, at + 1)
             body = data[at + RECORD_PREFIX_BYTES : at + RECORD_PREFIX_BYTES + length]
             try:
-                return at, _parse(Opcode.CHUNK, body)
+                return at, _parse(Opcode.CHUNK, body, decode_chunks)
             except MCAP_READ_ERRORS:
                 pass
         at = data.find(b"\x06", at + 1)
     return None
 
 
-def _walk(data: mmap.mmap, size: int) -> Iterator[McapRecord | Damage]:
+def _walk(data: mmap.mmap, size: int, decode_chunks: bool) -> Iterator[McapRecord | Damage]:
     pos = MAGIC_SIZE
     while pos < size:
         if pos + MAGIC_SIZE == size and data[pos:size] == MCAP_MAGIC:
@@ -125,17 +134,20 @@ def _walk(data: mmap.mmap, size: int) -> Iterator[McapRecord | Damage]:
                 skip_from = pos + 1
             else:
                 try:
-                    records = _parse(opcode, data[pos + RECORD_PREFIX_BYTES : end])
+                    records = _parse(opcode, data[pos + RECORD_PREFIX_BYTES : end],
+                                     decode_chunks)
                 except MCAP_READ_ERRORS as exc:
                     problem = _reason(exc)
                     skip_from = end if opcode == Opcode.CHUNK else pos + 1
                 else:
                     yield from records
                     if any(isinstance(r, Footer) for r in records):
+                        if data[end:size] != MCAP_MAGIC:
+                            yield Damage(end, size, "the file ends inside its closing magic")
                         return
                     pos = end
                     continue
-        found = _next_chunk(data, skip_from, size) if skip_from < size else None
+        found = _next_chunk(data, skip_from, size, decode_chunks) if skip_from < size else None
         if found is None:
             yield Damage(pos, size, problem)
             return
@@ -145,13 +157,15 @@ def _walk(data: mmap.mmap, size: int) -> Iterator[McapRecord | Damage]:
         pos = found[0] + RECORD_PREFIX_BYTES + length
 
 
-def salvage_records(path: Path) -> Iterator[McapRecord | Damage]:
+def salvage_records(path: Path, *, decode_chunks: bool = True
+                    ) -> Iterator[McapRecord | Damage]:
     """Every record of the MCAP file at ``path`` that checks out, in file order (the
-    records inside each good chunk, not the chunk), with a ``Damage`` for each range
-    skipped; ends at the footer or the end of the file. ``path`` starts with the magic."""
+    records inside each good chunk, not the chunk; none of a chunk's unless
+    ``decode_chunks``), with a ``Damage`` for each range skipped; ends at the footer or
+    the end of the file. ``path`` starts with the magic."""
     with path.open("rb") as f:
         size = path.stat().st_size
         if size <= MAGIC_SIZE:
             return
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
-            yield from _walk(data, size)
+            yield from _walk(data, size, decode_chunks)

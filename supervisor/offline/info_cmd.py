@@ -3,7 +3,9 @@ it is whole, like ``ros2 bag info``.
 
 A complete file is described from its summary section, after checks that the summary is
 the one this file ends with (``bus.recording.trusted_summary``: footer, summary CRC, every
-chunk index pointing at a chunk).
+chunk index pointing at a chunk) and that every chunk still matches its CRC
+(``bus.recording.chunk_crcs_match``, skipped above a size budget; a mismatch means a
+scan).
 Anything else (no summary, a file cut short, a check that fails) is read front to back
 with ``bus.recording.LogReader``, which keeps every complete chunk; the report then says
 how the read ended. ``full_scan=True`` reads front to back even when a summary is there.
@@ -31,6 +33,7 @@ from bus.recording import (
     LogStatus,
     TrustedSummary,
     check_log_start,
+    chunk_crcs_match,
     trusted_summary,
 )
 from robots.errors import FormationError
@@ -99,6 +102,12 @@ class LogInfo(BaseModel):
     problem: str | None
     """What stopped the read, for a file that is not complete."""
     read_from: Literal["summary", "scan"]
+    chunks_checked: bool = True
+    """Every chunk was decompressed and its CRC checked (always by a scan; from the
+    summary unless the chunks are larger than ``CHUNK_CHECK_BUDGET_BYTES``)."""
+    skipped_bytes: int = 0
+    """Bytes of damage a scan read past (every chunk after them that checks out is
+    counted)."""
     message_count: int
     invalid_message_count: int
     clock: Literal["wall", "simulated"] | None
@@ -129,6 +138,9 @@ class _Contents:
     status: LogStatus
     problem: str | None
     read_from: Literal["summary", "scan"]
+    chunks_checked: bool
+    chunk_damage: bool
+    skipped_bytes: int
     schemas: dict[int, Schema]
     channels: dict[int, Channel]
     counts: dict[int, int]
@@ -148,8 +160,12 @@ def log_info(path: Path, *, full_scan: bool = False, progress: bool = False) -> 
     header = check_log_start(path)
     size = path.stat().st_size
     contents = None if full_scan else _from_summary(path, size, header)
-    if contents is None:
-        contents = _from_scan(path, header, progress=progress)
+    if contents is None or contents.chunk_damage:
+        scanned = _from_scan(path, header, progress=progress)
+        if contents is not None:
+            scanned.notes.append("a chunk does not match its CRC although the summary is "
+                                 "whole: the file was read front to back")
+        contents = scanned
     return _describe(path, size, contents)
 
 
@@ -161,7 +177,13 @@ def _from_summary(path: Path, size: int, header: Header | None) -> _Contents | N
     try:
         with path.open("rb") as f:
             trusted = trusted_summary(f, size)
-            return None if trusted is None else _summary_contents(trusted, header)
+            if trusted is None:
+                return None
+            contents = _summary_contents(trusted, header)
+            crcs = chunk_crcs_match(trusted, f)
+            contents.chunks_checked = crcs is not None
+            contents.chunk_damage = crcs is False
+            return contents
     except MCAP_READ_ERRORS:  # a scenario message that does not read: read the whole file
         return None
 
@@ -176,6 +198,7 @@ def _summary_contents(trusted: TrustedSummary, header: Header) -> _Contents:
     has_messages = stats.message_count > 0
     return _Contents(
         header=header, status="complete", problem=None, read_from="summary",
+        chunks_checked=False, chunk_damage=False, skipped_bytes=0,
         schemas=dict(summary.schemas), channels=dict(summary.channels), counts=counts,
         start_ns=stats.message_start_time if has_messages else None,
         end_ns=stats.message_end_time if has_messages else None,
@@ -198,7 +221,7 @@ def _first_scenario_message(
 
 
 def _from_scan(path: Path, header: Header | None, *, progress: bool) -> _Contents:
-    reader = LogReader(path)
+    reader = LogReader(path, skip_damage=True)
     counts: dict[int, int] = {}
     start_ns: int | None = None
     end_ns: int | None = None
@@ -219,6 +242,8 @@ def _from_scan(path: Path, header: Header | None, *, progress: bool) -> _Content
     status, problem = reader.status()
     return _Contents(
         header=header, status=status, problem=problem, read_from="scan",
+        chunks_checked=True, chunk_damage=bool(reader.damage),
+        skipped_bytes=sum(d.size for d in reader.damage),
         schemas=dict(reader.schemas), channels=dict(reader.channels), counts=counts,
         start_ns=start_ns, end_ns=end_ns, metadata=dict(reader.metadata),
         scenario_data=scenario_data,
@@ -288,6 +313,7 @@ def _describe(path: Path, size: int, contents: _Contents) -> LogInfo:
         profile=header.profile if header else None,
         library=header.library if header else None,
         status=contents.status, problem=contents.problem, read_from=contents.read_from,
+        chunks_checked=contents.chunks_checked, skipped_bytes=contents.skipped_bytes,
         message_count=sum(c.message_count for c in channels),
         invalid_message_count=sum(c.message_count for c in channels if c.invalid),
         clock=clock, start_ns=start, end_ns=end, duration_s=duration_s,
@@ -332,11 +358,18 @@ def _print_text(info: LogInfo, out: IO[str]) -> None:
     line("Path", info.path)
     line("Size", _size(info.size_bytes))
     if info.status == "complete":
-        how = "from its summary" if info.read_from == "summary" else "read front to back"
+        how = "read front to back"
+        if info.read_from == "summary":
+            how = ("from its summary, every chunk's CRC checked" if info.chunks_checked
+                   else "from its summary; chunks too large to check here: --scan reads "
+                        "every one")
         line("Status", f"complete ({how})")
     else:
         line("Status", f"{info.status}: {info.problem}")
-        line("Recovered", f"{info.message_count:,} complete messages")
+        skipped = (f", {info.skipped_bytes:,} damaged bytes skipped"
+                   if info.skipped_bytes and info.status == "corrupt" else "")
+        line("Recovered", f"{info.message_count:,} complete messages{skipped} "
+                          "(formation repair writes them to a valid file)")
     line("Duration", "-" if info.duration_s is None else f"{info.duration_s:.6f} s")
     line("Start", _time(info.start_ns, info.start_utc))
     line("End", _time(info.end_ns, info.end_utc))

@@ -1,8 +1,9 @@
 """``formation repair``: a valid MCAP file from everything readable in a recording that was
 cut short or is corrupt.
 
-The source is read front to back with ``bus.recording.LogReader``; every complete message
-is copied (``bus.recording.LogCopier``) with its channel (topic, message encoding,
+The source is read front to back with ``bus.recording.LogReader`` going on past damage
+(``skip_damage``: every chunk that checks out, before and after a damaged one); every
+complete message is copied (``bus.recording.LogCopier``) with its channel (topic, message encoding,
 metadata) and schema, then the metadata records, and the new file gets its summary and
 indexes. A source that reads to its footer without a problem is copied byte for byte.
 The output is written next to its final path and renamed into place, so a failed repair
@@ -21,6 +22,7 @@ from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel, ConfigDict
 
 from bus.recording import LogCopier, LogReader, LogStatus, check_log_start
+from bus.recording.salvage import Damage
 from robots.errors import LogError
 from supervisor.offline.progress import ScanProgress
 
@@ -35,6 +37,15 @@ class RepairResult(BaseModel):
 
     model_config = ConfigDict(frozen=True)
 
+    class Skipped(BaseModel):
+        """Bytes ``[start, end)`` of the source that were skipped, and why."""
+
+        model_config = ConfigDict(frozen=True)
+
+        start: int
+        end: int
+        reason: str
+
     source: str
     output: str
     source_status: LogStatus
@@ -46,6 +57,13 @@ class RepairResult(BaseModel):
     channel_count: int
     schema_count: int
     metadata_count: int
+    skipped: list[Skipped] = []
+    """The damaged byte ranges of the source, in file order (the cut end of a file
+    written to its last moment included)."""
+
+
+def _skipped(damage: list[Damage]) -> list[RepairResult.Skipped]:
+    return [RepairResult.Skipped(start=d.start, end=d.end, reason=d.reason) for d in damage]
 
 
 def _check_output(src: Path, dst: Path) -> None:
@@ -65,7 +83,7 @@ def repair_log(src: Path, dst: Path, *, progress: bool = False) -> RepairResult:
     """
     header = check_log_start(src)
     _check_output(src, dst)
-    reader = LogReader(src)
+    reader = LogReader(src, skip_damage=True)
     part = dst.with_name(f".{dst.name}.{secrets.token_hex(4)}.part")
     created = False
     try:
@@ -96,7 +114,7 @@ def repair_log(src: Path, dst: Path, *, progress: bool = False) -> RepairResult:
         source=str(src), output=str(dst), source_status=status, problem=problem,
         copied_verbatim=status == "complete", message_count=copier.message_count,
         channel_count=copier.channel_count, schema_count=copier.schema_count,
-        metadata_count=copier.metadata_count,
+        metadata_count=copier.metadata_count, skipped=_skipped(reader.damage),
     )
 
 
@@ -104,8 +122,12 @@ def _count(n: int, noun: str) -> str:
     return f"{n:,} {noun}{'' if n == 1 else 's'}"
 
 
+def _bytes(n: int) -> str:
+    return _count(n, "byte")
+
+
 def run_repair(src: Path, dst: Path) -> int:
-    """Repair ``src`` into ``dst`` and say what was recovered and what stopped the read."""
+    """Repair ``src`` into ``dst`` and say what was recovered and what was skipped."""
     result = repair_log(src, dst, progress=True)
     counts = (f"{_count(result.message_count, 'message')} on "
               f"{_count(result.channel_count, 'channel')}, "
@@ -114,6 +136,9 @@ def run_repair(src: Path, dst: Path) -> int:
         print(f"{src}: complete, copied to {dst} ({counts})")
         return 0
     print(f"{src}: {result.source_status}: {result.problem}")
+    for skip in result.skipped:
+        print(f"skipped bytes {skip.start:,} to {skip.end:,} ({_bytes(skip.end - skip.start)}): "
+              f"{skip.reason}")
     print(f"recovered {counts} into {dst}")
     if result.message_count == 0:
         print(f"warning: no complete message could be read from {src}")
