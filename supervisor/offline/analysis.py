@@ -14,7 +14,13 @@ from numpy.typing import NDArray
 from pydantic import BaseModel
 
 from supervisor.offline.ideal import IdealComparison, against_ideal
-from supervisor.offline.latency import AgeReport, TopicReport, age_report, topic_report
+from supervisor.offline.latency import (
+    AgeReport,
+    TopicReport,
+    age_report,
+    has_network,
+    topic_report,
+)
 from supervisor.offline.series import LoadedLog, RobotSeries
 
 __all__ = [
@@ -59,6 +65,10 @@ class AnalysisReport(BaseModel):
     problem: str | None
     followers: list[FollowerReport]
     topics: list[TopicReport] = []
+    network: bool = True
+    """Whether the messages crossed a network (``latency.has_network``); without one (a
+    simulated log) latencies and leader ages are not figures of anything, and are left
+    out: ``leader_age`` is None and the topics' latencies are 0."""
 
 
 def settle_time_s(time_s: Array, error_m: Array, band_m: float = SETTLE_BAND_M) -> float | None:
@@ -76,6 +86,7 @@ def analyze_series(
     """Every figure of a loaded log; ``ideal`` adds the comparison with a re-simulation.
     ``path`` only names the log in the report."""
     comparison = against_ideal(log) if ideal else None
+    network = has_network(log.topics.values())
     followers = []
     for rid in sorted(log.robots):
         series = log.robots[rid]
@@ -95,7 +106,7 @@ def analyze_series(
                 rms_error_m=float(np.sqrt(np.mean(err**2))),
                 settle_time_s=settle_time_s(t, err),
                 final_etheta_rad=float(series.error[mask][order][-1, 2]),
-                leader_age=age_report(series),
+                leader_age=age_report(series) if network else None,
                 against_ideal=None if comparison is None else comparison[0].get(rid),
             )
         )
@@ -109,4 +120,5 @@ def analyze_series(
         problem=log.problem if log.truncated else None,
         followers=followers,
         topics=[topic_report(log.topics[t]) for t in sorted(log.topics)],
+        network=network,
     )

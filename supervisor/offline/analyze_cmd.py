@@ -1,10 +1,15 @@
-"""``formation analyze``: formation error figures (and the paper's plots) of a recording."""
+"""``formation analyze``: formation error figures (and the paper's plots) of a recording.
+
+The tables go to stdout, unless the JSON report does (``--json -``): then stdout holds
+that one document and every line for a person goes to stderr.
+"""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
+from bus.recording.integrity import read_outcome
 from supervisor.offline.analysis import analyze_series
 from supervisor.offline.log_series import load_series
 from supervisor.offline.progress import Progress
@@ -17,32 +22,40 @@ def run_analyze(
     log_path: Path, *, json_out: Path | None = None, plots_dir: Path | None = None,
     against_ideal: bool = False,
 ) -> int:
+    json_to_stdout = json_out is not None and str(json_out) == "-"
+    out = sys.stderr if json_to_stdout else sys.stdout
     with Progress(f"reading {log_path}", unit=" msgs") as bar:
         log = load_series(log_path, progress=lambda n: bar.update(n, n))
     report = analyze_series(log_path, log, ideal=against_ideal)
     if log.truncated:
-        print(f"warning: {log_path} was cut short ({log.problem}); "
-              f"analysing the {log.message_count} complete messages", file=sys.stderr)
+        _, why = read_outcome(log_path, truncated=True, problem=log.problem)
+        print(f"warning: {log_path} was cut short ({why}); "
+              f"analysing the {log.message_count:,} complete messages", file=sys.stderr)
     if log.invalid_messages:
-        print(f"warning: {log.invalid_messages} messages did not decode and were skipped",
+        print(f"warning: {log.invalid_messages:,} messages did not decode and were skipped",
               file=sys.stderr)
     name = report.scenario_name or "unknown scenario"
-    print(f"{log_path}: {name}, {report.messages} messages, {len(log.robots)} robots")
-    print_follower_table(report.followers, sys.stdout)
-    print_network_tables(report.topics, report.followers, sys.stdout)
+    print(f"{log_path}: {name}, {report.messages:,} messages, {len(log.robots)} robots",
+          file=out)
+    print_follower_table(report.followers, out)
+    print_network_tables(report.topics, report.followers, out, network=report.network)
     if against_ideal and log.scenario is None:
         print("warning: no scenario stored in the log; cannot compare with the ideal run",
               file=sys.stderr)
     if json_out is not None:
         text = report.model_dump_json(indent=2)
-        if str(json_out) == "-":
+        if json_to_stdout:
             print(text)
         else:
-            json_out.parent.mkdir(parents=True, exist_ok=True)
             json_out.write_text(text + "\n", encoding="utf-8")
     if plots_dir is not None:
         from supervisor.offline.plots import write_network_figures, write_paper_figures
 
-        for p in write_paper_figures(log, plots_dir) + write_network_figures(log, plots_dir):
-            print(f"wrote {p}")
+        written = write_paper_figures(log, plots_dir)
+        if report.network:
+            written += write_network_figures(log, plots_dir)
+        for p in written:
+            print(f"wrote {p}", file=out)
+        if not report.network:
+            print("no latency_cdf.png or leader_age.png: no network in this log", file=out)
     return 0

@@ -8,6 +8,7 @@ million messages takes no longer to reduce than to read.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,8 +17,8 @@ from pydantic import BaseModel
 from supervisor.offline.series import RobotSeries, TopicSeries
 
 __all__ = [
-    "AgeBin", "AgeReport", "TopicReport", "age_report", "leader_age_ms", "sequence_gaps",
-    "topic_report"]
+    "AgeBin", "AgeReport", "TopicReport", "age_report", "has_network", "leader_age_ms",
+    "sequence_gaps", "topic_report"]
 
 
 class TopicReport(BaseModel):
@@ -63,6 +64,13 @@ def sequence_gaps(sequence: NDArray[np.int64]) -> int:
         return 0
     unique = np.unique(sequence)
     return int(unique[-1] - unique[0] + 1 - unique.size)
+
+
+def has_network(topics: Iterable[TopicSeries]) -> bool:
+    """Whether the messages crossed a network: some message was received at another
+    instant than it was stamped. A simulated log (``formation simulate``) stamps both
+    times with the sim time, so its latencies and ages are zero by construction."""
+    return any(bool(np.any(t.log_time_ns != t.publish_time_ns)) for t in topics)
 
 
 def topic_report(series: TopicSeries) -> TopicReport:

@@ -8,7 +8,7 @@ from typing import TextIO
 from supervisor.offline.analysis import FollowerReport
 from supervisor.offline.latency import TopicReport
 
-__all__ = ["print_follower_table", "print_network_tables"]
+__all__ = ["NO_NETWORK", "print_follower_table", "print_network_tables"]
 
 
 def print_follower_table(followers: Sequence[FollowerReport], out: TextIO) -> None:
@@ -26,12 +26,25 @@ def print_follower_table(followers: Sequence[FollowerReport], out: TextIO) -> No
               f"{1000 * f.rms_error_m:9.3f}  {settle:>8}", file=out)
 
 
+NO_NETWORK = ("no network in this log (a simulation: every message is stamped when it is "
+              "received), so no latency or age figures")
+
+
 def print_network_tables(
-    topics: Sequence[TopicReport], followers: Sequence[FollowerReport], out: TextIO
+    topics: Sequence[TopicReport], followers: Sequence[FollowerReport], out: TextIO,
+    *, network: bool = True,
 ) -> None:
     """Per topic: count, rate, lost and latency; per follower: age of the leader state used
-    and, if computed, the difference from the ideal run."""
-    if topics:
+    and, if computed, the difference from the ideal run. Without a ``network`` the topic
+    table has no latency columns and a line says why."""
+    if topics and not network:
+        width = max(5, *(len(t.topic) for t in topics))
+        print(f"\n{'topic':<{width}}  {'count':>7}  {'rate Hz':>8}  {'lost':>5}", file=out)
+        for t in topics:
+            rate = "-" if t.rate_hz is None else f"{t.rate_hz:.1f}"
+            print(f"{t.topic:<{width}}  {t.count:>7}  {rate:>8}  {t.lost:>5}", file=out)
+        print(NO_NETWORK, file=out)
+    elif topics:
         width = max(5, *(len(t.topic) for t in topics))
         print(f"\n{'topic':<{width}}  {'count':>7}  {'rate Hz':>8}  {'lost':>5}  "
               f"{'lat p50 ms':>10}  {'p90':>7}  {'p99':>7}  {'max':>7}", file=out)
