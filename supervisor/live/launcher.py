@@ -49,7 +49,7 @@ from supervisor.live.policy import (
     run_exit_code,
 )
 
-__all__ = ["LaunchError", "LaunchOptions", "run_fleet"]
+__all__ = ["LaunchError", "LaunchOptions", "progress_line", "run_fleet", "summary_line"]
 
 STOP_GRACE_S = 3.0
 """How long a child may take to exit after SIGTERM/SIGINT before it is killed."""
@@ -234,11 +234,24 @@ class _Watch:
             if not self._fresh:
                 return None
             self._fresh = False
-            errors = sorted(self._errors_m.items(), key=lambda kv: -kv[1])
+            errors = dict(self._errors_m)
             t = self._sim_time_s
-        shown = "  ".join(f"{rid} {1000 * e:.2f} mm" for rid, e in errors[:4])
-        more = f"  (+{len(errors) - 4} more)" if len(errors) > 4 else ""
-        return f"t = {t:6.2f}/{duration_s:.2f} s  {shown}{more}"
+        return progress_line(t, duration_s, errors)
+
+
+PROGRESS_COLUMNS = 4
+"""Followers shown by name on the progress line; the rest are counted."""
+
+
+def progress_line(sim_time_s: float, duration_s: float, errors_m: dict[str, float]) -> str:
+    """The launcher's progress line: sim time and each follower's position error (mm),
+    the followers in the order of their ids so that a column keeps its robot from one
+    line to the next, the largest error of the others after them."""
+    ids = sorted(errors_m)
+    shown = "  ".join(f"{rid} {1000 * errors_m[rid]:.2f} mm" for rid in ids[:PROGRESS_COLUMNS])
+    rest = [errors_m[rid] for rid in ids[PROGRESS_COLUMNS:]]
+    more = (f"  (+{len(rest)} more, max {1000 * max(rest):.2f} mm)" if rest else "")
+    return f"t = {sim_time_s:6.2f}/{duration_s:.2f} s  {shown}{more}"
 
 
 class _Fleet:
@@ -524,13 +537,24 @@ def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: Tex
     print_follower_table(report.followers, out)
     expected = tick_count(duration_s, scenario.control_rate_hz) + 1
     gaps = 0
-    short = 0
-    for series in log.robots.values():
+    received: dict[str, int] = {}
+    for rid, series in log.robots.items():
         gaps += sequence_gaps(series.seq)
-        if received := len(set(series.seq.tolist())):
-            short += max(0, expected - received)
+        received[rid] = len(set(series.seq.tolist()))
     cut = " (file cut short: " + str(log.problem) + ")" if log.truncated else ""
-    print(f"{log.message_count} messages recorded, {gaps} lost (gaps in seq), "
-          f"{short} robot states short of the {expected} per robot a full run has{cut}",
-          file=out)
+    print(summary_line(log.message_count, gaps, received, expected) + cut, file=out)
     print(f"recording: {record}", file=out)
+
+
+def summary_line(messages: int, lost: int, received: dict[str, int], expected: int) -> str:
+    """The run's counts: messages recorded, lost in transit (gaps in ``seq``), and robot
+    states against a full run's ``expected`` per robot, per robot when some fall short
+    (an interrupted run), never a total against a per-robot figure."""
+    head = f"{messages:,} messages recorded, {lost:,} lost (gaps in seq)"
+    short = {rid: n for rid, n in sorted(received.items()) if n < expected}
+    if not short:
+        return f"{head}; every robot sent all {expected:,} states of a full run"
+    each = ", ".join(f"{rid} {n:,}" for rid, n in short.items())
+    total_short = sum(expected - n for n in short.values())
+    return (f"{head}; robot states of the {expected:,} per robot a full run has: {each} "
+            f"({total_short:,} short in all)")
