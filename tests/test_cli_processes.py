@@ -189,3 +189,22 @@ def test_replay_onto_a_running_fleet_is_refused_unless_into_live(
     assert elsewhere.returncode == 0, elsewhere.stderr
     assert forced.returncode == 0, forced.stderr
     assert "sent " in forced.stdout
+
+
+def test_each_robot_logs_its_start_first_tick_and_end_at_info_and_no_warning(
+    tmp_path: Path,
+) -> None:
+    record = tmp_path / "short.mcap"
+    result = formation("run", "--duration-s", "1", "--record", str(record), "--listen",
+                       free_endpoint(), "--quiet", timeout_s=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    logs = sorted(tmp_path.glob("short.*.log"))
+    robot_logs = [p for p in logs if p.name.split(".")[1] not in
+                  {"router", "recorder", "supervisor"}]
+    assert len(robot_logs) >= 2, logs
+    for path in robot_logs:
+        text = path.read_text(encoding="utf-8")
+        for said in ("INFO robot ", "is up", "INFO start received", "INFO first tick at sim "
+                     "time 0.00 s (seq 0): mode", "INFO run over at tick"):
+            assert said in text, (path.name, text)
+        assert "WARNING" not in text and "Traceback" not in text, (path.name, text)

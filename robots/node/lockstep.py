@@ -37,6 +37,7 @@ def run_lockstep(node: RobotNode, ticks: int) -> int:
         node.publish(k * dt_s, leader, fresh=True, predict=False)
         if k < ticks:
             node.coast(dt_s)
+    log.info("run over at tick %d: %d states published", ticks, node.seq)
     return 0
 
 

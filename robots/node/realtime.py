@@ -61,6 +61,8 @@ def run_realtime(node: RobotNode, start: StartMessage, ticks: int) -> int:
         if k < ticks:
             node.coast(dt_s)
         k += 1
+    log.info("%s at tick %d of %d: %d states published", "stopped" if node.shutdown.requested
+             else "run over", min(k, ticks), ticks, node.seq)
     return 0
 
 

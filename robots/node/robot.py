@@ -109,6 +109,9 @@ class RobotNode:
             stack.enter_context(
                 session.liveliness().declare_token(alive_key(fleet, "robot", robot_id)))
             self._declarations = stack.pop_all()
+        self._mode: str | None = None
+        log.info("robot %s of fleet %s is up (%s); waiting for the start", robot_id, fleet,
+                 f"follows {self.leader_id}" if self.leader_id else "leads")
 
     def __enter__(self) -> RobotNode:
         return self
@@ -144,7 +147,11 @@ class RobotNode:
         after the start asks the supervisor for it."""
         while not self.shutdown.requested:
             if self.inbox.started.wait(WAIT_SLICE_S):
-                return self.inbox.start
+                start = self.inbox.start
+                if start is not None:
+                    log.info("start received: %s, %g s", "lockstep" if start.lockstep
+                             else "real time", start.duration_s)
+                return start
             for reply in self.session.get(start_key(self.fleet), timeout=_START_QUERY_TIMEOUT_S):
                 if reply.ok is not None and self.inbox.start is None:
                     self.inbox.on_start(reply.ok)
@@ -248,6 +255,10 @@ class RobotNode:
         # Serialise first and stamp last, so the stamp is the instant the message leaves.
         data = state.model_dump_json().encode()
         self._publisher.put(stamp_encoded_state(data, time.time_ns()))
+        if state.mode != self._mode:
+            log.info("%s at sim time %.2f s (seq %d): mode %s", "first tick" if self._mode is None
+                     else "mode change", t_s, self.seq, state.mode)
+            self._mode = state.mode
         self.seq += 1
         self.twist = (decision.v_mps, decision.omega_rad_s)
 
