@@ -108,7 +108,12 @@ def test_sigint_while_waiting_for_a_router_that_never_comes_says_so_and_exits_13
     try:
         assert proc.stderr is not None
         stderr = proc.stderr
-        threading.Thread(target=lambda: [lines.put(x) for x in stderr], daemon=True).start()
+
+        def read() -> None:
+            for line in stderr:
+                lines.put(line)
+
+        threading.Thread(target=read, daemon=True).start()
         notice = ""
         while "waiting for the router at" not in notice:
             notice = lines.get(timeout=30)
