@@ -149,17 +149,22 @@ def test_a_live_shape_brings_every_follower_to_its_slot(
 BAD_REQUESTS = [
     (["set", "ghost", "--l-m", "0.4"], "no such robot"),
     (["set", "leader", "--l-m", "0.4"], "has no leader"),
-    (["set", "f1", "--l-m", "nan"], "finite"),
-    (["set", "f1", "--phi-deg", "inf"], "finite"),
     (["set", "f1", "--l-m", "0.05"], "min_separation_m"),
-    (["set", "f1", "--l-m", "0.4", "--duration-s", "-2"], "duration_s"),
-    (["set", "f1", "--l-m", "0.4", "--duration-s", "1e9"], "duration_s"),
     (["set", "f1", "--leader", "f2"], "cycle"),
     (["set", "f1", "--leader", "nobody"], "no such robot"),
     (["set", "f1", "--phi-deg", "-60", "--duration-s", "0.2"], "rad/s at the wheels"),
-    (["set", "f1"], "nothing to change"),
     (["shape", "line", "--spacing-m", "0.01"], "min_separation_m"),
 ]
+"""Requests the fleet rejects (exit 1, ``rejected: <reason>`` on stdout)."""
+BAD_INPUT = [
+    (["set", "f1", "--l-m", "nan"], "--l-m", "finite"),
+    (["set", "f1", "--phi-deg", "inf"], "--phi-deg", "finite"),
+    (["set", "f1", "--l-m", "0.4", "--duration-s", "-2"], "--duration-s", "more than 0"),
+    (["set", "f1", "--l-m", "0.4", "--duration-s", "1e9"], "--duration-s", "at most"),
+    (["set", "f1"], "--l-m", "nothing to change"),
+]
+"""Requests wrong whatever the fleet (exit 2, one line on stderr naming the flag); they
+never reach the supervisor."""
 
 
 def test_every_invalid_request_is_rejected_with_its_reason_and_the_fleet_keeps_formation(
@@ -177,6 +182,13 @@ def test_every_invalid_request_is_rejected_with_its_reason_and_the_fleet_keeps_f
                 assert result.stdout.startswith("rejected: "), result.stdout
                 assert reason in result.stdout, (args, result.stdout)
                 assert "Traceback" not in result.stderr
+                assert "request." not in result.stdout  # flags, not the request's fields
+            for args, flag, reason in BAD_INPUT:
+                result = _command(endpoint, "invalid", *args)
+                assert result.returncode == 2, (args, result.stdout, result.stderr)
+                (line,) = result.stderr.splitlines()
+                assert flag in line and reason in line, (args, line)
+                assert result.stdout == "" and "Traceback" not in result.stderr
             with zenoh.open(client_config(endpoint)) as session:
                 for payload in (b"\x00\xffgarbage", b'{"request": {"kind": "set", "robot": 7}}',
                                 b'{"request": {"kind": "set", "robot": "f1", "l_m": "far"}}',
