@@ -162,7 +162,8 @@ def _open_interruptibly(
             raise SessionError(f"cannot open zenoh session: {reason}")
         if notice_at and time.monotonic() >= notice_at:
             notice_at = 0.0
-            log.warning("waiting for the router at %s",
+            log.warning("waiting for the router at %s (is `formation router` or `formation "
+                        "run` up there?); Ctrl-C to stop",
                         ", ".join(json.loads(config.get_json("connect/endpoints"))) or "?")
     if "error" in result:
         raise result["error"]

@@ -150,3 +150,14 @@ def test_a_whole_file_salvages_to_the_same_records_without_damage(tmp_path: Path
     items = list(salvage_records(path))
     assert not any(isinstance(i, Damage) for i in items)
     assert sum(isinstance(i, Message) for i in items) == MESSAGES
+
+
+@pytest.mark.parametrize("cut", [30, 10_000])
+def test_a_file_cut_inside_a_record_says_what_ended_it(tmp_path: Path, cut: int) -> None:
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(_log()[:cut])  # 30: inside the header, where mcap's EndOfFile says ""
+    for reader in (LogReader(path), LogReader(path, skip_damage=True)):
+        list(reader.messages())
+        assert reader.truncated and reader.problem is not None
+        name, _, reason = reader.problem.partition(": ")
+        assert name and reason.strip(), reader.problem  # never "EndOfFile: " alone
