@@ -113,12 +113,15 @@ def client_config(
 
 
 class ShutdownBeforeOpenError(FormationError, InterruptedError):
-    """SIGINT/SIGTERM arrived while the session was still waiting for its router;
-    ``signal_name`` says which (``SIGINT`` or ``SIGTERM``)."""
+    """SIGINT/SIGTERM arrived while the session was still opening: a client waiting for
+    its router (``waiting`` True) or a router starting up. ``signal_name`` says which
+    signal (``SIGINT`` or ``SIGTERM``)."""
 
-    def __init__(self, message: str, signal_name: str | None = None) -> None:
+    def __init__(self, message: str, signal_name: str | None = None, *,
+                 waiting: bool = True) -> None:
         super().__init__(message)
         self.signal_name = signal_name
+        self.waiting = waiting
 
 
 def _open_interruptibly(
@@ -153,6 +156,10 @@ def _open_interruptibly(
     while thread.is_alive():
         if shutdown.wait(0.05):
             abandon()
+            if json.loads(config.get_json("mode")) == "router":
+                raise ShutdownBeforeOpenError(
+                    f"{shutdown.signal_name} while the router was starting; it was stopped",
+                    shutdown.signal_name, waiting=False)
             raise ShutdownBeforeOpenError(
                 f"{shutdown.signal_name} while waiting for the router; nothing was started",
                 shutdown.signal_name,

@@ -416,10 +416,12 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.flush()
         with contextlib.suppress(OSError, ValueError):
             sys.stdout.flush()
-        # A signal from a person (SIGINT) is an interruption; SIGTERM is how the launcher
-        # stops its children, a clean end. The opener thread is still inside zenoh.open:
-        # end without waiting for it.
-        os._exit(EXIT_INTERRUPTED if exc.signal_name == "SIGINT" else EXIT_OK)
+        # A person's Ctrl-C on a wait for a router is an interruption; SIGTERM is how the
+        # launcher stops its children, and a router stopped as it starts has nothing to
+        # interrupt: both a clean end. The opener thread is still inside zenoh.open: end
+        # without waiting for it.
+        interrupted = exc.waiting and exc.signal_name == "SIGINT"
+        os._exit(EXIT_INTERRUPTED if interrupted else EXIT_OK)
     except ScenarioError as exc:
         for line in exc.lines():
             _say(verb, line)
