@@ -3,6 +3,7 @@ pause, the end), through a real WebSocket client speaking the app's protocol."""
 
 from __future__ import annotations
 
+import re
 import signal
 import socket
 import subprocess
@@ -153,6 +154,10 @@ def test_playing_to_the_end_says_ended_and_play_starts_over(
     assert (again.status, again.current_ns, again.did_seek) == (0, playback.range_ns[0], True)
 
 
+_LOG_LINE = re.compile(r"^\d{4}-\d\d-\d\d \S+ \S+ (DEBUG|INFO|WARNING|ERROR) ")
+"""A line of a process's log (``supervisor.cli._configure_logging``), not one said to a user."""
+
+
 @pytest.mark.fleet
 def test_replay_with_foxglove_serves_the_log_until_interrupted(log: Path) -> None:
     port = int(free_endpoint().rsplit(":", 1)[1])
@@ -162,7 +167,11 @@ def test_replay_with_foxglove_serves_the_log_until_interrupted(log: Path) -> Non
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert replay.stdout is not None
-        said = [replay.stdout.readline(), replay.stdout.readline()]
+        # The two lines it says to a person; log lines (the replay logs at INFO) between.
+        said: list[str] = []
+        while len(said) < 2 and (line := replay.stdout.readline()):
+            if not _LOG_LINE.match(line):
+                said.append(line)
         assert said[0].startswith("serving ") and "served only" in said[0], said
         assert said[1].startswith(f"foxglove: open ws://127.0.0.1:{port} in Foxglove"), said
         with FoxgloveClient(f"ws://127.0.0.1:{port}") as client:
