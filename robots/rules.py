@@ -4,9 +4,16 @@ Pure functions of plain values: nothing here reads a clock or touches the networ
 every time comes in as an argument (``now_ns``, integer ns since the Unix epoch, the
 bus's clock). The robot process (``robots.node``) and the supervisor's request
 validation call them, so a rule holds in one place.
+
+Two machines' clocks are never compared as they read: a leader's stamps are judged
+only against each other, through the offset of its clock from this one that the stamps
+of its own recent states give (``LinkClock``), and a state's freshness is when it was
+received here. A follower whose clock is off by seconds tracks as well as one on time.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -15,40 +22,107 @@ from robots.decision import LeaderSample, Pose, leader_pose_at
 from robots.reference import ReferenceChange, ReferenceSchedule
 
 __all__ = [
+    "CLOCK_WINDOW_NS",
     "FUTURE_TOLERANCE_NS",
+    "MAX_CLOCK_OFFSET_NS",
+    "LinkClock",
     "below_min_separation",
     "formation_coordinates",
     "leader_is_fresh",
     "reference_after_switch",
+    "supersedes",
     "why_from_the_future",
 ]
 
 FUTURE_TOLERANCE_NS = 1_000_000_000
-"""Clock skew tolerated between machines before a leader state counts as from the future."""
+"""How far a leader state's stamp may run ahead of what its link's clock offset predicts
+(or of this clock, for a sender on the same clock) before it counts as from the future."""
+MAX_CLOCK_OFFSET_NS = 600_000_000_000
+"""The largest offset between two machines' clocks taken for skew (10 minutes): the first
+state of a link, before its offset is known, is refused only beyond it."""
+CLOCK_WINDOW_NS = 10_000_000_000
+"""A link's clock offset is estimated from the states received in this long (10 s): long
+enough that a backlog released after a cut of up to that long still reads as old."""
 
 
-def leader_is_fresh(now_ns: int, received_ns: int, stamp_ns: int, timeout_ns: int) -> bool:
-    """Whether a leader state may still be tracked at ``now_ns``: received *and* stamped
-    within ``timeout_ns`` (both ages inclusive). A backlog that arrives in a burst after a
-    network cut is old news however new its arrival."""
-    return now_ns - received_ns <= timeout_ns and now_ns - stamp_ns <= timeout_ns
+@dataclass(frozen=True)
+class LinkClock:
+    """How far a sender's clock runs ahead of this one (ns; negative: behind), as the
+    states received from it over the last ``CLOCK_WINDOW_NS`` tell: the largest
+    ``stamp - received`` among them, that is the offset less the fastest delivery. No
+    clock is compared with another as it reads; a backlog, a hung sender or a skewed
+    clock all show as stamps older or newer than that estimate.
+
+    ``seconds`` holds, per second of receipt (``received_ns // 1e9``), the largest
+    ``stamp - received`` of that second, oldest first, at most ``CLOCK_WINDOW_NS`` of
+    them: a bounded value whatever the rate.
+    """
+
+    seconds: tuple[tuple[int, int], ...] = ()
+
+    @property
+    def offset_ns(self) -> int | None:
+        """The sender's clock offset from this one, or None before any state came."""
+        return max((gap for _, gap in self.seconds), default=None)
+
+    def observed(self, received_ns: int, stamp_ns: int) -> LinkClock:
+        """This estimate with a state stamped ``stamp_ns`` and received at ``received_ns``."""
+        second = received_ns // 1_000_000_000
+        oldest = second - CLOCK_WINDOW_NS // 1_000_000_000
+        kept = [(s, g) for s, g in self.seconds if s > oldest]
+        gap = stamp_ns - received_ns
+        if kept and kept[-1][0] == second:
+            kept[-1] = (second, max(kept[-1][1], gap))
+        else:
+            kept.append((second, gap))
+        return LinkClock(tuple(kept))
+
+
+def leader_is_fresh(now_ns: int, received_ns: int, stamp_ns: int, timeout_ns: int,
+                    offset_ns: int = 0) -> bool:
+    """Whether a leader state may still be tracked at ``now_ns``: received within
+    ``timeout_ns`` *and* sent within it, its stamp read through the link's clock offset
+    ``offset_ns`` (``LinkClock.offset_ns``; 0 for a sender on this clock), both ages
+    inclusive. A backlog that arrives in a burst after a network cut is old news however
+    new its arrival; a clock that is merely off is not."""
+    return (now_ns - received_ns <= timeout_ns
+            and now_ns - (stamp_ns - offset_ns) <= timeout_ns)
+
+
+def supersedes(seq: int, sim_time_s: float, current_seq: int, current_sim_time_s: float,
+               current_fresh: bool) -> bool:
+    """Whether a leader state (``seq``, ``sim_time_s``) replaces the one in use: it is
+    later by both its sequence and its sim time, or the one in use is no longer fresh
+    (a leader restarted afresh counts from 0 again)."""
+    if not current_fresh:
+        return True
+    return seq > current_seq and sim_time_s >= current_sim_time_s
 
 
 def why_from_the_future(
-    stamp_ns: int, sim_time_s: float, now_ns: int, realtime_start_ns: int | None
+    stamp_ns: int, sim_time_s: float, now_ns: int, realtime_start_ns: int | None,
+    offset_ns: int | None = 0,
 ) -> str | None:
     """Why a leader state cannot be genuine, or None when it may be.
 
-    It is from the future when stamped more than ``FUTURE_TOLERANCE_NS`` after ``now_ns``,
-    or, in a real-time run that started at ``realtime_start_ns``, when its sim time is
-    more than that tolerance ahead of the fleet's clock ``(now_ns - start) / 1e9``. With
-    ``realtime_start_ns`` None (lockstep, or before the start message) sim time is not
-    checked: lockstep sim time runs ahead of the wall clock at will.
+    It is stamped in the future when its stamp, read through its link's clock offset
+    ``offset_ns`` (0: the sender shares this clock), is more than ``FUTURE_TOLERANCE_NS``
+    after ``now_ns``; with the offset not known yet (None, the link's first state) only
+    beyond ``MAX_CLOCK_OFFSET_NS``. In a real-time run that started at
+    ``realtime_start_ns`` its sim time is also checked against its own stamp: a leader
+    stamps tick k no earlier than ``start + k * period`` on its clock, so a sim time more
+    than the tolerance ahead of ``(stamp - start) / 1e9`` is ahead of the fleet's clock,
+    whatever the offset between the machines. With ``realtime_start_ns`` None (lockstep,
+    or before the start message) sim time is not checked: lockstep sim time runs ahead
+    of the wall clock at will.
     """
-    if stamp_ns > now_ns + FUTURE_TOLERANCE_NS:
+    if offset_ns is None:
+        if stamp_ns > now_ns + MAX_CLOCK_OFFSET_NS:
+            return "stamped in the future"
+    elif stamp_ns - offset_ns > now_ns + FUTURE_TOLERANCE_NS:
         return "stamped in the future"
     if (realtime_start_ns is not None
-            and sim_time_s > (now_ns - realtime_start_ns) / 1e9 + FUTURE_TOLERANCE_NS / 1e9):
+            and sim_time_s > (stamp_ns - realtime_start_ns) / 1e9 + FUTURE_TOLERANCE_NS / 1e9):
         return f"sim time {sim_time_s} is ahead of the fleet's clock"
     return None
 

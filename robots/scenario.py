@@ -28,6 +28,7 @@ __all__ = [
     "PoseConfig",
     "RobotConfig",
     "RobotDefaults",
+    "RouterConfig",
     "Scenario",
     "WaypointsTrajectory",
     "load_scenario",
@@ -155,6 +156,14 @@ class RobotConfig(_Strict):
         return defaults.model_copy(update={k: v for k, v in own.items() if v is not None})
 
 
+class RouterConfig(_Strict):
+    """What ``formation run`` does when its router dies: with ``restart = "on-failure"``
+    it starts it again on the same endpoint, and every client reconnects by itself."""
+
+    restart: Literal["never", "on-failure"] = "never"
+    max_restarts: Annotated[int, Field(ge=0, le=1000)] = 3
+
+
 class CommandConfig(_Strict):
     """A scheduled formation change; a value left out is not touched."""
 
@@ -193,6 +202,7 @@ class Scenario(_Strict):
     on_failure: Literal["stop", "continue"] = "stop"
     min_separation_m: Positive | None = None
     network: NetworkConfig = NetworkConfig()
+    router: RouterConfig = RouterConfig()
     secure: bool = False
     """Launch with access control (as ``formation run --secure``)."""
     robot: RobotDefaults = RobotDefaults()

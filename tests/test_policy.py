@@ -15,6 +15,7 @@ from supervisor.live.policy import (
     RestartRule,
     Role,
     decide,
+    decide_router,
     run_exit_code,
 )
 
@@ -87,3 +88,21 @@ def test_the_run_ends_when_one_decision_ends_it_and_a_failure_outweighs_a_clean_
     decisions: list[Decision], expected: int | None,
 ) -> None:
     assert run_exit_code(decisions) == expected
+
+
+@pytest.mark.parametrize(
+    ("ended", "rule", "expected"),
+    [
+        (EndedChild("router", KILLED, restarts=0), ON_FAILURE, RESTART),
+        (EndedChild("router", 0, restarts=1), ON_FAILURE, RESTART),
+        (EndedChild("router", KILLED, restarts=2), ON_FAILURE, END_FAILED),
+        (EndedChild("router", KILLED), NEVER, END_FAILED),
+        (EndedChild("router", KILLED), RestartRule("on-failure", 0), END_FAILED),
+    ],
+    ids=["killed, restarts left", "exited, restarts left", "no restarts left",
+         "restart never", "no restarts allowed"],
+)
+def test_a_router_is_restarted_under_its_own_rule_while_it_has_restarts_left(
+    ended: EndedChild, rule: RestartRule, expected: Decision,
+) -> None:
+    assert decide_router(ended, rule) == expected

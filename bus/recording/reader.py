@@ -7,6 +7,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from mcap.reader import make_reader
 from mcap.records import Channel, Footer, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
@@ -15,11 +16,14 @@ from pydantic import BaseModel
 from bus.keys import parse_key
 from bus.messages import MESSAGE_TYPES, Message, decode, schema_name
 from bus.recording.integrity import MCAP_MAGIC, MCAP_READ_ERRORS, LogStatus, read_outcome
-from bus.recording.writer import SCENARIO_METADATA
+from bus.recording.writer import RECORDER_METADATA, SCENARIO_METADATA, RecorderCounts
 from robots.errors import LogError
 from robots.scenario import Scenario
 
 __all__ = ["LogReader", "LoggedMessage", "message_type_for_topic"]
+
+_SUMMARY_ERRORS: tuple[type[BaseException], ...] = (*MCAP_READ_ERRORS, OSError, ValueError)
+"""What reading a file's summary may raise when it has none to read."""
 
 
 def message_type_for_topic(topic: str) -> type[Message] | None:
@@ -116,6 +120,22 @@ class LogReader:
         """How the read ended (``complete``, ``truncated`` or ``corrupt``) and what stopped
         it, once ``messages()`` has been consumed."""
         return read_outcome(self.path, truncated=self.truncated, problem=self.problem)
+
+    def recorder_counts(self) -> RecorderCounts | None:
+        """What the recorder received, wrote and dropped, from the metadata record it
+        writes as it finishes the file; None for a file without one (cut short, or not
+        written by a recorder). Read from the summary, so ``messages()`` need not be."""
+        if RECORDER_METADATA in self.metadata:
+            return RecorderCounts.from_metadata(self.metadata[RECORDER_METADATA])
+        try:
+            with self.path.open("rb") as f:
+                reader = make_reader(f)
+                for record in reader.iter_metadata():
+                    if record.name == RECORDER_METADATA:
+                        return RecorderCounts.from_metadata(dict(record.metadata))
+        except _SUMMARY_ERRORS:  # no summary to read it from
+            return None
+        return None
 
     def scenario(self) -> tuple[str, Scenario] | None:
         """(fleet, scenario) from the metadata record, once ``messages()`` has been read."""

@@ -1,64 +1,118 @@
-"""The recorder process: every message of a fleet into an MCAP file, nothing lost.
+"""The recorder process: every message of a fleet into an MCAP file, nothing lost
+that it can keep, and a count of what it could not.
 
 Zenoh callbacks only stamp the receipt time and queue the bytes; one writer thread
 validates, writes and flushes at least every ``flush_interval_s``, so a crash loses at
 most that much. On shutdown the queue is drained and the file finished with its
-summary and index.
+summary and index, and the counts of what it received, wrote and dropped.
+
+Its memory is bounded whatever the input rate: the queue holds at most
+``MAX_QUEUED_MESSAGES`` messages and ``MAX_QUEUED_BYTES`` bytes, and what arrives beyond
+that is dropped and counted (a flood on a fleet key, a writer slower than the bus). A
+write error (a full disk, an I/O error) stops it at once with one line: the file keeps
+its complete chunks and reads as truncated, ``formation repair`` makes it whole, and the
+process exits 1.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
+from typing import IO
 
 import zenoh
 
 from bus.keys import alive_key, fleet_pattern, settle_key
 from bus.messages import MessageError, ScenarioMessage, decode
+from bus.recording.full_disk import FullDiskFile
 from bus.recording.reader import message_type_for_topic
-from bus.recording.writer import LogWriter
+from bus.recording.writer import LogWriter, RecorderCounts
 from bus.session import ShutdownFlag, client_config, open_session, settle
 
-__all__ = ["Recorder", "RecorderStats", "run_recorder"]
+__all__ = [
+    "EXIT_WRITE_FAILED",
+    "MAX_QUEUED_BYTES",
+    "MAX_QUEUED_MESSAGES",
+    "TEST_DISK_BYTES_ENV",
+    "Recorder",
+    "RecorderStats",
+    "run_recorder",
+]
 
 log = logging.getLogger("formation.record")
+
+MAX_QUEUED_MESSAGES = 200_000
+"""Messages received and not yet written, at most (about 4 s of a 50-robot fleet at
+1 kHz; each costs some 200 bytes of bookkeeping beyond its payload)..."""
+MAX_QUEUED_BYTES = 32 * 1024 * 1024
+"""...and their payload bytes, at most: beyond either bound what arrives is dropped."""
+EXIT_WRITE_FAILED = 1
+"""The recorder's exit status after a write error (a full disk, an I/O error)."""
+TEST_DISK_BYTES_ENV = "FORMATION_TEST_DISK_BYTES"
+"""Tests only: a byte budget after which the recording file refuses writes with ENOSPC,
+as a full disk does (``bus.recording.full_disk``). Read in ``run_recorder`` alone."""
 
 
 @dataclass
 class RecorderStats:
-    """Counts so far: messages written, and those kept raw because they did not validate."""
+    """Counts so far: messages received, written (``invalid`` of them kept raw because they
+    did not validate), and dropped because the queue was full."""
 
     written: int = 0
     invalid: int = 0
     per_topic: dict[str, int] = field(default_factory=dict)
+    received: int = 0
+    dropped: int = 0
+    dropped_bytes: int = 0
+
+    def counts(self) -> RecorderCounts:
+        return RecorderCounts(received=self.received, written=self.written + self.invalid,
+                              invalid=self.invalid, dropped=self.dropped,
+                              dropped_bytes=self.dropped_bytes)
 
 
 class Recorder:
-    """Records ``formation/<fleet>/**`` from ``session`` into ``path`` until ``stop()`` or
-    the end of its ``with`` block, whichever comes first."""
+    """Records ``formation/<fleet>/**`` from ``session`` into ``path`` until ``stop()``, the
+    end of its ``with`` block or a write error (``failed``), whichever comes first.
+
+    ``open_output(path)``, if given, opens the file to write (tests use it to inject a
+    full disk); the recorder closes what it returns.
+    """
 
     def __init__(
         self, path: Path, fleet: str, session: zenoh.Session, *, flush_interval_s: float = 0.5,
-        name: str = "recorder",
+        name: str = "recorder", open_output: Callable[[Path], IO[bytes]] | None = None,
     ) -> None:
         self.path = path
         self.fleet = fleet
         self.stats = RecorderStats()
+        self.failed = threading.Event()
+        """Set when a write failed; ``failure`` says how."""
+        self.failure: OSError | None = None
         self._flush_interval_s = flush_interval_s
         self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
+        self._queued = 0
+        self._queued_bytes = 0
+        self._count_lock = threading.Lock()
         self._session = session
         self._scenario_stored = False
         self._stopped = False
         # Closed in reverse on stop: the token and the subscriber are undeclared, the
         # writer thread drains the queue and ends, the file is finished.
         with ExitStack() as resources:
-            self._writer = resources.enter_context(LogWriter(path))
+            if open_output is not None:
+                self._writer = LogWriter(resources.enter_context(open_output(path)))
+            else:
+                self._writer = LogWriter(path)
+            resources.callback(self._finish_file)
             self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
             self._thread.start()
             resources.callback(self._end_drain)
@@ -78,7 +132,26 @@ class Recorder:
         self.stop()
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._queue.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        received_ns = time.time_ns()
+        data = sample.payload.to_bytes()
+        with self._count_lock:
+            self.stats.received += 1
+            if (self.failed.is_set() or self._queued >= MAX_QUEUED_MESSAGES
+                    or self._queued_bytes + len(data) > MAX_QUEUED_BYTES):
+                self.stats.dropped += 1
+                self.stats.dropped_bytes += len(data)
+                dropped = self.stats.dropped
+            else:
+                self._queued += 1
+                self._queued_bytes += len(data)
+                dropped = 0
+        if dropped:
+            if dropped == 1 or dropped % 100_000 == 0:
+                log.warning("dropped %d messages so far: the writer cannot keep up (queue "
+                            "full at %d messages or %d MiB)", dropped, MAX_QUEUED_MESSAGES,
+                            MAX_QUEUED_BYTES >> 20)
+            return
+        self._queue.put((str(sample.key_expr), data, received_ns))
 
     def _write(self, topic: str, data: bytes, received_ns: int) -> None:
         model = message_type_for_topic(topic)
@@ -103,6 +176,16 @@ class Recorder:
         self.stats.per_topic[topic] = self.stats.per_topic.get(topic, 0) + 1
 
     def _drain(self) -> None:
+        try:
+            self._drain_until_stopped()
+        except OSError as exc:
+            self.failure = exc
+            log.error("cannot write %s: %s; recording stopped (the file keeps what was "
+                      "flushed before: formation repair makes it whole)", self.path,
+                      exc.strerror or exc)
+            self.failed.set()
+
+    def _drain_until_stopped(self) -> None:
         last_flush = time.monotonic()
         while True:
             try:
@@ -112,6 +195,9 @@ class Recorder:
             if item is None:
                 return
             if item:
+                with self._count_lock:
+                    self._queued -= 1
+                    self._queued_bytes -= len(item[1])
                 self._write(*item)
             now = time.monotonic()
             if now - last_flush >= self._flush_interval_s:
@@ -121,6 +207,21 @@ class Recorder:
     def _end_drain(self) -> None:
         self._queue.put(None)
         self._thread.join()
+
+    def _finish_file(self) -> None:
+        """The summary and the counts after a clean drain; after a write error, or one in
+        the summary itself, only the complete chunks (the file reads as truncated)."""
+        if not self.failed.is_set():
+            try:
+                self._writer.add_recorder_counts(self.stats.counts())
+                self._writer.close()
+                return
+            except OSError as exc:
+                self.failure = exc
+                log.error("cannot finish %s: %s; it keeps what was flushed before "
+                          "(formation repair makes it whole)", self.path, exc.strerror or exc)
+                self.failed.set()
+        self._writer.abandon()
 
     def stop(self) -> RecorderStats:
         """Stop receiving, write what is queued, finish the file; idempotent.
@@ -140,20 +241,43 @@ class Recorder:
         return self.stats
 
 
+def _test_output() -> Callable[[Path], IO[bytes]] | None:
+    """The full disk a test asked for through ``TEST_DISK_BYTES_ENV``, if any."""
+    budget = os.environ.get(TEST_DISK_BYTES_ENV)
+    if budget is None:
+        return None
+    budget_bytes = int(budget)
+    log.warning("test only: the disk is full after %d bytes (%s)", budget_bytes,
+                TEST_DISK_BYTES_ENV)
+
+    def open_output(path: Path) -> IO[bytes]:
+        return FullDiskFile(path, budget_bytes)  # type: ignore[return-value]
+
+    return open_output
+
+
 def run_recorder(
     path: Path, *, fleet: str, connect: str, flush_interval_s: float = 0.5,
     zenoh_config: Path | None = None,
 ) -> int:
-    """Record until SIGINT/SIGTERM, then finish the file; returns an exit code."""
+    """Record until SIGINT/SIGTERM or a write error, then finish the file; returns an exit
+    code (``EXIT_WRITE_FAILED`` after a write error)."""
     shutdown = ShutdownFlag()
     path.parent.mkdir(parents=True, exist_ok=True)
     config = client_config(connect, extra_config=zenoh_config)
     with (open_session(config, shutdown) as session,
-          Recorder(path, fleet, session, flush_interval_s=flush_interval_s) as recorder):
+          Recorder(path, fleet, session, flush_interval_s=flush_interval_s,
+                   open_output=_test_output()) as recorder):
         log.info("recording formation/%s/** to %s", fleet, path)
-        while not shutdown.wait(1.0):
-            pass
+        while not shutdown.wait(0.1):
+            if recorder.failed.is_set():
+                break
     stats = recorder.stats
-    log.info("finished %s: %d messages (%d kept raw as invalid)", path,
-             stats.written + stats.invalid, stats.invalid)
+    dropped = f", {stats.dropped} dropped (queue full)" if stats.dropped else ""
+    if recorder.failed.is_set():
+        log.error("stopped on a write error: %d messages written to %s%s",
+                  stats.written + stats.invalid, path, dropped)
+        return EXIT_WRITE_FAILED
+    log.info("finished %s: %d messages (%d kept raw as invalid)%s", path,
+             stats.written + stats.invalid, stats.invalid, dropped)
     return 0

@@ -3,7 +3,9 @@ schemas generated from the pydantic models, zstd chunks, the scenario as metadat
 
 from __future__ import annotations
 
+import contextlib
 import json
+from dataclasses import asdict, dataclass, fields
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
@@ -17,8 +19,8 @@ from bus.messages import schema_name
 from robots.scenario import Scenario
 
 __all__ = [
-    "INVALID_METADATA_KEY", "PROFILE", "RAW_ENCODING", "SCENARIO_METADATA", "LogWriter",
-    "default_log_path"]
+    "INVALID_METADATA_KEY", "PROFILE", "RAW_ENCODING", "RECORDER_METADATA", "SCENARIO_METADATA",
+    "LogWriter", "RecorderCounts", "default_log_path"]
 
 PROFILE = "formation"
 """The MCAP profile of every formation recording."""
@@ -28,6 +30,35 @@ INVALID_METADATA_KEY = "formation.invalid"
 """Channel metadata key marking bytes kept raw because they were not a valid message."""
 RAW_ENCODING = "application/octet-stream"
 """Message encoding of the channels of such raw bytes (they have no schema)."""
+RECORDER_METADATA = "formation.recorder"
+"""Name of the metadata record, written as the recorder finishes its file, that counts
+what it received, wrote and dropped (``RecorderCounts``)."""
+
+
+@dataclass(frozen=True)
+class RecorderCounts:
+    """What a recorder did with what reached it: messages received, written (``invalid``
+    of them kept raw) and dropped because its queue was full, with their bytes."""
+
+    received: int
+    written: int
+    invalid: int
+    dropped: int
+    dropped_bytes: int
+
+    def as_metadata(self) -> dict[str, str]:
+        return {k: str(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_metadata(cls, meta: dict[str, str]) -> RecorderCounts:
+        """The counts of a metadata record (a missing or bad count reads as 0)."""
+        def count(name: str) -> int:
+            try:
+                return max(0, int(meta.get(name, "0")))
+            except ValueError:
+                return 0
+
+        return cls(**{f.name: count(f.name) for f in fields(cls)})
 
 
 def default_log_path(fleet: str, kind: str = "") -> Path:
@@ -119,6 +150,22 @@ class LogWriter:
         self._writer.add_metadata(
             SCENARIO_METADATA, {"fleet": fleet, "scenario": scenario.model_dump_json()}
         )
+
+    def add_recorder_counts(self, counts: RecorderCounts) -> None:
+        """Store the recorder's counts as a metadata record (indexed in the summary)."""
+        self._writer.add_metadata(RECORDER_METADATA, counts.as_metadata())
+
+    def abandon(self) -> None:
+        """Close the output without writing the summary, after a write error: the file
+        keeps its complete chunks and reads as truncated (``formation repair`` makes it
+        whole); idempotent, and never raises."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._own:
+            # The disk that refused the data refuses the rest of the buffer too.
+            with contextlib.suppress(OSError, ValueError):
+                self._stream.close()
 
     def flush(self) -> None:
         """Close the open chunk and push it to disk: everything so far survives a crash."""

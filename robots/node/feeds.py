@@ -1,9 +1,10 @@
 """A robot's subscriptions to its leaders' states, declared and undeclared as leaders change.
 
-Leader states arrive through a callback until a real-time run starts; from then on the
-control loop takes them from ring channels at its own tick (``drain``), which spares a
-thread wake-up and a GIL hand-over per message. Lockstep keeps the callback: the
-leader's state of a tick is what the follower waits for.
+Every leader state goes through a callback that validates it on arrival
+(``Inbox.on_leader``), in real time as in lockstep, so the newest *valid* state is kept
+apart from whatever else arrives on the key: a flood of garbage on a leader's key costs
+the robot CPU but cannot push a genuine state out (a ring channel of raw samples, drained
+at the tick, let 32 garbage messages evict every real one).
 """
 
 from __future__ import annotations
@@ -16,18 +17,14 @@ import zenoh
 
 from bus.keys import state_key
 
-__all__ = ["LEADER_RING", "LeaderFeeds"]
-
-LEADER_RING = 32
-"""Real time: leader states a robot keeps between two ticks (the oldest go first)."""
+__all__ = ["LeaderFeeds"]
 
 
 class LeaderFeeds:
     """The state subscriptions of the robots that one robot follows or is about to.
 
-    ``on_state(sample)`` handles every leader state, from zenoh's thread (callback
-    subscriptions) or from ``drain`` (ring channels). A context manager: leaving it
-    undeclares every subscription still held.
+    ``on_state(sample)`` handles every leader state, on zenoh's thread. A context
+    manager: leaving it undeclares every subscription still held.
     """
 
     def __init__(self, session: zenoh.Session, fleet: str,
@@ -35,9 +32,7 @@ class LeaderFeeds:
         self._session = session
         self._fleet = fleet
         self._on_state = on_state
-        self._pulling = False
-        self._callbacks: dict[str, zenoh.Subscriber[None]] = {}
-        self._rings: dict[str, zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]]] = {}
+        self._subscribers: dict[str, zenoh.Subscriber[None]] = {}
 
     def __enter__(self) -> LeaderFeeds:
         return self
@@ -48,45 +43,20 @@ class LeaderFeeds:
 
     def follow(self, leader_id: str) -> None:
         """Subscribe to ``leader_id``'s state, unless already subscribed."""
-        key = state_key(self._fleet, leader_id)
-        if self._pulling:
-            if leader_id not in self._rings:
-                self._rings[leader_id] = self._session.declare_subscriber(
-                    key, zenoh.handlers.RingChannel(LEADER_RING))
-        elif leader_id not in self._callbacks:
-            self._callbacks[leader_id] = self._session.declare_subscriber(key, self._on_state)
-
-    def pull(self) -> None:
-        """Real time from here on: ring channels instead of callbacks (each callback
-        subscription goes once its ring replacement is declared, so no state is missed)."""
-        self._pulling = True
-        for leader_id in list(self._callbacks):
-            self.follow(leader_id)
-            self._callbacks.pop(leader_id).undeclare()
-
-    def drain(self) -> None:
-        """Hand the states that arrived in the rings since the last call to ``on_state``,
-        oldest first."""
-        for ring in self._rings.values():
-            while (sample := ring.try_recv()) is not None:
-                self._on_state(sample)
+        if leader_id not in self._subscribers:
+            self._subscribers[leader_id] = self._session.declare_subscriber(
+                state_key(self._fleet, leader_id), self._on_state)
 
     def keep_only(self, keep: Collection[str]) -> list[str]:
         """Undeclare the subscriptions of every robot not in ``keep``; returns those robots."""
-        dropped = [r for r in (*self._callbacks, *self._rings) if r not in keep]
+        dropped = [r for r in self._subscribers if r not in keep]
         for leader_id in dropped:
-            if (sub := self._callbacks.pop(leader_id, None)) is not None:
-                sub.undeclare()
-            if (ring := self._rings.pop(leader_id, None)) is not None:
-                ring.undeclare()
+            self._subscribers.pop(leader_id).undeclare()
         return dropped
 
     def close(self) -> None:
         """Undeclare every subscription still held (each one, even if another fails)."""
         with ExitStack() as stack:
-            for sub in self._callbacks.values():
+            for sub in self._subscribers.values():
                 stack.callback(sub.undeclare)
-            for ring in self._rings.values():
-                stack.callback(ring.undeclare)
-            self._callbacks.clear()
-            self._rings.clear()
+            self._subscribers.clear()

@@ -27,7 +27,7 @@ from bus.messages import (
     TickMessage,
     decode,
 )
-from robots.rules import below_min_separation, why_from_the_future
+from robots.rules import LinkClock, below_min_separation, supersedes, why_from_the_future
 
 __all__ = ["MAX_QUEUED_TICKS", "Inbox"]
 
@@ -41,14 +41,19 @@ class Inbox:
     """The messages robot ``robot_id`` has received and not yet acted on.
 
     ``min_separation_m`` is the smallest l* a command may ask for; ``impairment`` is the
-    network impairment applied to leader states in a real-time run.
+    network impairment applied to leader states in a real-time run; a leader state in use
+    older than ``leader_timeout_ns`` (by receipt) gives way to any valid state of its
+    leader, whatever its seq (None: only to a later one).
     """
 
     def __init__(self, robot_id: str, min_separation_m: float,
-                 impairment: LinkImpairment) -> None:
+                 impairment: LinkImpairment, leader_timeout_ns: int | None = None) -> None:
         self.robot_id = robot_id
         self.min_separation_m = min_separation_m
         self.impairment = impairment
+        self.leader_timeout_ns = leader_timeout_ns
+        self.clocks: dict[str, LinkClock] = {}
+        """Per leader, what its states' stamps tell of its clock (``robots.rules``)."""
         self.latest: dict[str, RobotState] = {}
         """Newest state of each robot this one subscribes to (its leader, a future leader)."""
         self.received_ns: dict[str, int] = {}
@@ -134,11 +139,14 @@ class Inbox:
         now = time.time_ns()
         start = self.start
         realtime_start_ns = None if start is None or start.lockstep else start.start_ns
+        with self.changed:
+            clock = self.clocks.get(state.robot_id, LinkClock())
         if (why := why_from_the_future(state.stamp_ns, state.sim_time_s, now,
-                                       realtime_start_ns)) is not None:
+                                       realtime_start_ns, clock.offset_ns)) is not None:
             self.reject("leader state", why)
             return
         with self.changed:
+            self.clocks[state.robot_id] = clock.observed(now, state.stamp_ns)
             if start is None or start.lockstep:
                 # Before the start message is processed (it comes through another
                 # subscriber and may be overtaken) keep states for lockstep too.
@@ -159,9 +167,14 @@ class Inbox:
     def _deliver(self, state: RobotState, received_ns: int) -> None:
         """Make ``state`` the leader state in use unless a newer one is (lock held)."""
         current = self.latest.get(state.robot_id)
-        if current is None or state.sim_time_s >= current.sim_time_s:
-            self.latest[state.robot_id] = state
-            self.received_ns[state.robot_id] = received_ns
+        if current is not None:
+            fresh = (self.leader_timeout_ns is None
+                     or received_ns - self.received_ns[state.robot_id] <= self.leader_timeout_ns)
+            if not supersedes(state.seq, state.sim_time_s, current.seq, current.sim_time_s,
+                              fresh):
+                return
+        self.latest[state.robot_id] = state
+        self.received_ns[state.robot_id] = received_ns
 
     # -- what the control loop takes ---------------------------------------------------------
 
@@ -191,6 +204,14 @@ class Inbox:
             for released_ns, state in self.delayed.pop_due(now_ns):
                 self._deliver(state, released_ns)
             return self.latest.get(leader_id), self.received_ns.get(leader_id, 0)
+
+    def clock_offset_ns(self, leader_id: str) -> int:
+        """How far ``leader_id``'s clock runs ahead of this one, as its states tell
+        (``robots.rules.LinkClock``); 0 before any came."""
+        with self.changed:
+            clock = self.clocks.get(leader_id)
+        offset = None if clock is None else clock.offset_ns
+        return 0 if offset is None else offset
 
     def forget_lockstep(self) -> None:
         """Real time: drop the states kept by seq in case the run was a lockstep one."""

@@ -3,8 +3,10 @@
 Tick ``k`` is due at ``start_ns + (k + phase) * period`` (``robots.fleet.tick_phases``)
 and computes sim time ``k * period``, from the newest leader state that arrived, predicted
 to that time when the scenario says so, and held (not tracked) once it is stale
-(``robots.rules.leader_is_fresh``). A robot that starts after its first tick is a
-restart: it resumes from its last published state and joins at the current tick.
+(``robots.rules.leader_is_fresh``: by its receipt here, and its stamp through the
+leader's clock offset, never against this clock as it reads). A robot that starts after
+its first tick is a restart: it resumes from its last published state and joins at the
+current tick.
 """
 
 from __future__ import annotations
@@ -28,7 +30,6 @@ MAX_CATCH_UP_TICKS = 10
 def run_realtime(node: RobotNode, start: StartMessage, ticks: int) -> int:
     """Run ticks 0 to ``ticks`` of the run ``start`` describes, or until shutdown; returns
     the exit code (0)."""
-    node.feeds.pull()
     node.inbox.forget_lockstep()
     dt_s = node.scenario.tick_s()
     dt_ns = round(dt_s * 1e9)
@@ -54,7 +55,6 @@ def run_realtime(node: RobotNode, start: StartMessage, ticks: int) -> int:
             k += skip
         # A tick a little late still runs, at its own sim time.
         t_s = k * dt_s
-        node.feeds.drain()
         node.apply_commands(t_s)
         leader, fresh = _leader_now(node, now, timeout_ns)
         node.publish(t_s, leader, fresh=fresh, predict=node.scenario.predict_leader)
@@ -70,6 +70,7 @@ def _leader_now(node: RobotNode, now_ns: int, timeout_ns: int) -> tuple[RobotSta
     if node.leader_id is None:
         return None, True
     leader, received_ns = node.inbox.leader_at(node.leader_id, now_ns)
-    fresh = leader is not None and leader_is_fresh(now_ns, received_ns, leader.stamp_ns,
-                                                   timeout_ns)
+    fresh = leader is not None and leader_is_fresh(
+        now_ns, received_ns, leader.stamp_ns, timeout_ns,
+        node.inbox.clock_offset_ns(node.leader_id))
     return leader, fresh

@@ -86,7 +86,8 @@ class RobotNode:
         net = scenario.network
         self.inbox = Inbox(robot_id, scenario.effective_min_separation_m(),
                            LinkImpairment.seeded(net.delay_ms, net.jitter_ms, net.loss,
-                                                 net.seed, robot_id))
+                                                 net.seed, robot_id),
+                           round(scenario.effective_leader_timeout_s() * 1e9))
         p = self.spec.initial_pose
         self.pose: Pose = (float(p[0]), float(p[1]), float(p[2]))
         self.twist = (0.0, 0.0)

@@ -4,6 +4,12 @@ clock in lockstep mode.
 It follows every process through liveliness, publishes the scenario so that the
 recording describes itself, picks the common start instant, and sends each scheduled
 formation change ``COMMAND_LEAD_S`` ahead of its start so every follower has it in time.
+
+It tells the loss of its own link to the router from the loss of a robot: zenoh reports
+every token gone when its own link drops (PLATFORM-NOTES), so while it has no router it
+declares nobody gone and sends nothing, and once it has one again it asks liveliness
+afresh and goes on; scheduled changes that fell in the gap go out then, late, and the
+robots apply them from their next tick.
 """
 
 from __future__ import annotations
@@ -84,6 +90,9 @@ LOCKSTEP_WINDOW_TICKS = 16
 """Most lockstep ticks in flight at once (see ``Supervisor.lockstep_window``)."""
 _STATE_RING_CAPACITY = 8192
 """Real time: states the supervisor keeps between two turns of its loop (oldest go first)."""
+_LIVELINESS_QUERY_TIMEOUT_S = 2.0
+"""How long asking the router who is alive may take after a reconnection (it answers in
+about a millisecond; the bound is for a router that goes again meanwhile)."""
 
 
 def requested_change(request: SetRequest | ShapeRequest) -> FollowerChange | ShapeChange:
@@ -141,6 +150,9 @@ class _Knowledge:
     """Messages that reached the supervisor and did not validate."""
     answered: dict[int, int] = field(default_factory=dict)
     """Lockstep: how many robots have published their state of each tick."""
+    linked: bool = True
+    """Whether the supervisor's own session has its router (False from the moment zenoh
+    reports the link gone until liveliness has been asked afresh after it came back)."""
     changed: threading.Condition = field(default_factory=threading.Condition)
 
 
@@ -212,6 +224,9 @@ class Supervisor:
 
     # -- callbacks -----------------------------------------------------------------------------
 
+    def _has_router(self) -> bool:
+        return bool(self.session.info.routers_zid())
+
     def _on_alive(self, sample: zenoh.Sample) -> None:
         info = parse_key(str(sample.key_expr))
         role = _alive_role(str(sample.key_expr))
@@ -223,10 +238,45 @@ class Supervisor:
                 if role == "robot" and info.name in self.known.latest and info.name not in members:
                     log.info("%s %s is back", role, info.name)
                 members.add(info.name)
+            elif not self._has_router():
+                # Zenoh drops every token when this session loses its router: that is
+                # our link gone, not theirs. Who is alive is asked afresh on reconnect.
+                if self.known.linked:
+                    self.known.linked = False
+                    log.warning("lost the router; nobody is declared gone until it is back")
             else:
                 members.discard(info.name)
                 log.warning("%s %s is gone", role, info.name)
             self.known.changed.notify_all()
+
+    def check_link(self) -> bool:
+        """Whether the supervisor has its router; after the link came back, ask liveliness
+        afresh first (tokens that went while it was away sent no word of it)."""
+        if self.known.linked:
+            return True
+        if not self._has_router():
+            return False
+        alive: dict[str, set[str]] = {}
+        for reply in self.session.liveliness().get(alive_pattern(self.fleet),
+                                                   timeout=_LIVELINESS_QUERY_TIMEOUT_S):
+            if reply.ok is None:
+                continue
+            info = parse_key(str(reply.ok.key_expr))
+            role = _alive_role(str(reply.ok.key_expr))
+            if info is not None and info.name is not None and role is not None:
+                alive.setdefault(role, set()).add(info.name)
+        if not self._has_router():
+            return False  # lost again while asking: the answer may be partial
+        with self.known.changed:
+            for role in set(self.known.alive) | set(alive):
+                for name in self.known.alive.get(role, set()) - alive.get(role, set()):
+                    log.warning("%s %s is gone (while the router was away)", role, name)
+            self.known.alive = alive
+            self.known.linked = True
+            self.known.changed.notify_all()
+        robots = alive.get("robot", set())
+        log.info("router back: %d of %d robots alive", len(robots), len(self.robot_ids))
+        return True
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -452,6 +502,14 @@ class Supervisor:
         self._pull_states()
         while not self.shutdown.requested:
             self._drain_states()
+            if not self.check_link():
+                # Without a router nothing sent would arrive and nobody can be judged
+                # gone; the run's deadline moves on by the time spent so.
+                away_from = time.monotonic()
+                while not self.shutdown.wait(0.01) and not self.check_link():
+                    pass
+                deadline += time.monotonic() - away_from
+                continue
             t_s = (time.time_ns() - self.start_message.start_ns) / 1e9
             self._send_due_commands(t_s)
             with self.known.changed:

@@ -5,6 +5,12 @@ OS process with its output in a log file beside the recording; shows a live prog
 line; stops them all in an order that loses nothing (robots and supervisor, then the
 recorder finishes its file, then the router); prints a summary. What to do when a
 process ends is ``supervisor.live.policy``'s to decide.
+
+It watches every child twice: its process (has it ended?) and its liveliness token (does
+it still answer?). A child whose token is gone while its process lives is hung (stopped,
+starved): the launcher names it as soon as the lease has run out, names it again when it
+answers, and the summary counts the time it was away. While the launcher's own session
+has no router (the router died and is being restarted) nobody's token is judged.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from typing import IO, TextIO
 import zenoh
 
 from bus.access import FleetIdentities, write_secure_configs
-from bus.keys import alive_pattern, status_key
+from bus.keys import alive_key, alive_pattern, status_key
 from bus.messages import FleetStatus, MessageError, decode
 from bus.recording import default_log_path
 from bus.session import (
@@ -46,6 +52,7 @@ from supervisor.live.policy import (
     RestartRule,
     Role,
     decide,
+    decide_router,
     run_exit_code,
 )
 
@@ -53,6 +60,18 @@ __all__ = ["LaunchError", "LaunchOptions", "run_fleet"]
 
 STOP_GRACE_S = 3.0
 """How long a child may take to exit after SIGTERM/SIGINT before it is killed."""
+
+DRAIN_PROGRESS_S = 1.0
+"""A recorder still writing its backlog when ``STOP_GRACE_S`` runs out gets this much
+more time, again and again, as long as its file grew in the last such period (it flushes
+twice a second while it drains)..."""
+DRAIN_LIMIT_S = 120.0
+"""...up to this long in all after the stop signal."""
+
+AWAY_GRACE_S = 0.5
+"""A child's token must stay gone this long, its process still running, before the
+launcher calls it hung: a child that dies drops its token a moment before its exit is
+seen, and a restarted router hands every token back within about 0.3 s."""
 
 ROUTER_TIMEOUT_S = 60.0
 """How long the launcher waits to reach its router before it gives up on the run."""
@@ -124,9 +143,19 @@ class _Child:
     argv: list[str]
     reported: bool = False
     restarts: int = 0
+    seen_alive: bool = False
+    """Whether its liveliness token has been up since it was (re)started."""
+    away_since: float | None = None
+    """Since when (monotonic) its token has been gone while its process runs."""
+    said_away: bool = False
+    away_s: float = 0.0
+    """Time it was away (hung) in all, counted once it is back or the run is over."""
 
     def tail(self, max_lines: int = 12) -> list[str]:
-        self.log_file.flush()
+        """The last lines of its log, whatever state the log file is in (closed already
+        when a child's death is reported after the run, or on a full disk)."""
+        with contextlib.suppress(ValueError, OSError):
+            self.log_file.flush()
         try:
             with self.log_path.open("r", encoding="utf-8", errors="replace") as f:
                 return [line.rstrip("\n") for line in deque(f, maxlen=max_lines)]
@@ -207,6 +236,15 @@ class _Watch:
         with self._lock:
             return len(self._alive)
 
+    def is_alive(self, key: str) -> bool:
+        with self._lock:
+            return key in self._alive
+
+    def linked(self) -> bool:
+        """Whether the launcher's own session has its router (without it zenoh reports
+        every token gone: its own link's loss, not the children's)."""
+        return bool(self._session.info.routers_zid())
+
     def ask_status(self) -> None:
         """Ask the supervisor for its status without waiting: the answer comes in on a
         zenoh thread (``_on_status``) and makes the next ``line``."""
@@ -286,6 +324,9 @@ class _Fleet:
         child.process = self._popen(child.argv, child.log_file)
         child.restarts += 1
         child.reported = False
+        child.seen_alive = False
+        child.away_since = None
+        child.said_away = False
 
     def by_role(self, *roles: Role) -> list[_Child]:
         return [c for c in self.children if c.role in roles]
@@ -295,14 +336,38 @@ class _Fleet:
             if c.process.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
                     c.process.send_signal(sig)
-        deadline = time.monotonic() + STOP_GRACE_S
+        signalled = time.monotonic()
+        deadline = signalled + STOP_GRACE_S
         for c in children:
             remaining = max(0.0, deadline - time.monotonic())
             try:
                 c.process.wait(remaining)
             except subprocess.TimeoutExpired:
+                if c.role == "recorder" and self._drains(c, signalled):
+                    continue
                 c.process.kill()
                 c.process.wait()
+
+    def _drains(self, recorder: _Child, signalled: float) -> bool:
+        """Give a recorder that is still writing its backlog time while its file grows;
+        True if it ended meanwhile."""
+        def size() -> int:
+            try:
+                return self.recording_path.stat().st_size
+            except OSError:
+                return -1
+
+        before = size()
+        while time.monotonic() - signalled < DRAIN_LIMIT_S:
+            try:
+                recorder.process.wait(DRAIN_PROGRESS_S)
+                return True
+            except subprocess.TimeoutExpired:
+                now = size()
+                if now <= before:
+                    return False
+                before = now
+        return False
 
     def stop_all(self) -> None:
         """Robots and supervisor first, then the recorder (so it has everything), then the
@@ -315,7 +380,12 @@ class _Fleet:
 def _report_death(child: _Child, out: TextIO) -> None:
     child.reported = True
     code = child.process.returncode
-    how = f"signal {signal.Signals(-code).name}" if code < 0 else f"status {code}"
+    if code is None:
+        return
+    try:
+        how = f"signal {signal.Signals(-code).name}" if code < 0 else f"status {code}"
+    except ValueError:
+        how = f"signal {-code}"
     print(f"\n{child.role} {child.name!r} exited with {how}; last lines of {child.log_path}:",
           file=out)
     for line in child.tail():
@@ -409,15 +479,65 @@ def _look_at_children(fleet: _Fleet, scenario: Scenario, out: TextIO) -> int | N
         if child.role == "robot":
             robot = scenario.robot_by_id(child.name)
             rule = RestartRule(robot.restart, robot.max_restarts)
-        decision = decide(ended, rule, scenario.on_failure)
+        if child.role == "router":
+            rule = RestartRule(scenario.router.restart, scenario.router.max_restarts)
+            decision = decide_router(ended, rule)
+        else:
+            decision = decide(ended, rule, scenario.on_failure)
         if decision.report:
             _report_death(child, out)
         if decision.action is Action.RESTART and rule is not None:
-            print(f"restarting robot {child.name!r} "
-                  f"({child.restarts + 1} of {rule.max_restarts})", file=out)
+            what = "the router" if child.role == "router" else f"robot {child.name!r}"
+            print(f"restarting {what} ({child.restarts + 1} of {rule.max_restarts})", file=out)
             fleet.restart(child)
         decisions.append(decision)
     return run_exit_code(decisions)
+
+
+def _look_at_liveliness(fleet: _Fleet, watch: _Watch, fleet_name: str, out: TextIO) -> None:
+    """Name every child whose token went while its process runs (hung), and every one
+    that answers again; judge nobody while the launcher itself has no router."""
+    now = time.monotonic()
+    linked = watch.linked()
+    for child in fleet.children:
+        if child.role == "router" or child.process.poll() is not None:
+            continue
+        alive = watch.is_alive(alive_key(fleet_name, child.role, child.name))
+        if alive:
+            child.seen_alive = True
+            if child.away_since is not None:
+                away = now - child.away_since
+                if child.said_away:
+                    child.away_s += away
+                    print(f"{child.role} {child.name!r} answers again after {away:.1f} s",
+                          file=out)
+                child.away_since = None
+                child.said_away = False
+            continue
+        if not child.seen_alive:
+            continue
+        if not linked:
+            child.away_since = None  # everyone's token is gone with the router: no word
+            continue
+        if child.away_since is None:
+            child.away_since = now
+        elif not child.said_away and now - child.away_since >= AWAY_GRACE_S:
+            child.said_away = True
+            print(f"\n{child.role} {child.name!r} is not answering: its liveliness is gone "
+                  f"while its process {child.process.pid} still runs (hung?)", file=out)
+
+
+def _away_summary(fleet: _Fleet) -> str | None:
+    """One line of the time each child was away (hung) during the run, or None."""
+    now = time.monotonic()
+    away = []
+    for c in fleet.children:
+        total = c.away_s + (now - c.away_since if c.said_away and c.away_since else 0.0)
+        if total > 0.0:
+            away.append(f"{c.role} {c.name!r} {total:.1f} s")
+    if not away:
+        return None
+    return "away (hung, not answering): " + ", ".join(away)
 
 
 @dataclass
@@ -457,6 +577,7 @@ def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
                   f"{time.monotonic() - t0:.2f} s", file=out)
         if (exit_code := _look_at_children(fleet, run.scenario, out)) is not None:
             return _Outcome(exit_code)
+        _look_at_liveliness(fleet, watch, run.scenario.name, out)
         progress.update(watch)
 
 
@@ -502,24 +623,41 @@ def run_fleet(opts: LaunchOptions) -> int:
         outcome = _run_children(fleet, run, opts, shutdown)
     if not outcome.summarise:
         return outcome.exit_code
+    exit_code = outcome.exit_code
     for c in fleet.by_role("recorder"):
-        if c.process.returncode not in (0, None) and not c.reported:
-            _report_death(c, opts.out)
-    _print_summary(run.recording_path, run.scenario, run.duration_s, opts.out)
-    return outcome.exit_code
+        if c.process.returncode not in (0, None):
+            if not c.reported:
+                _report_death(c, opts.out)
+            exit_code = max(exit_code, EXIT_FAILED)
+    if (away := _away_summary(fleet)) is not None:
+        print(away, file=opts.out)
+    try:
+        starved = _print_summary(run.recording_path, run.scenario, run.duration_s, opts.out)
+    except Exception as exc:  # whatever went wrong, the summary must not hide the path
+        print(f"no summary: {type(exc).__name__}: {exc}", file=opts.out)
+        print(f"recording: {run.recording_path}", file=opts.out)
+        return max(exit_code, EXIT_FAILED)
+    if starved and exit_code == 0:
+        exit_code = EXIT_FAILED
+    return exit_code
 
 
-def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: TextIO) -> None:
-    from supervisor.offline.analysis import analyze_series
+def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: TextIO
+                   ) -> list[str]:
+    """Print the run's summary; returns the followers that never had a usable leader
+    state (a run where one did not fails)."""
+    from bus.recording import LogReader
+    from supervisor.offline.analysis import analyze_series, starved_followers
     from supervisor.offline.latency import sequence_gaps
     from supervisor.offline.log_series import load_series
-    from supervisor.offline.report import print_follower_table
+    from supervisor.offline.report import print_follower_table, print_warnings
 
     try:
         log = load_series(record)
-    except FormationError as exc:
+    except (FormationError, OSError) as exc:
         print(f"no usable recording: {exc}", file=out)
-        return
+        print(f"recording: {record}", file=out)
+        return []
     report = analyze_series(record, log)
     print_follower_table(report.followers, out)
     expected = tick_count(duration_s, scenario.control_rate_hz) + 1
@@ -533,4 +671,11 @@ def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: Tex
     print(f"{log.message_count} messages recorded, {gaps} lost (gaps in seq), "
           f"{short} robot states short of the {expected} per robot a full run has{cut}",
           file=out)
+    counts = LogReader(record).recorder_counts()
+    if counts is not None and counts.dropped:
+        print(f"the recorder dropped {counts.dropped} of the {counts.received} messages it "
+              f"received (its queue was full)", file=out)
+    starved = starved_followers(log, scenario)
+    print_warnings(report.model_copy(update={"starved": starved}), out)
     print(f"recording: {record}", file=out)
+    return starved

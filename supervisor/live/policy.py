@@ -21,6 +21,7 @@ __all__ = [
     "RestartRule",
     "Role",
     "decide",
+    "decide_router",
     "run_exit_code",
 ]
 
@@ -55,7 +56,8 @@ class EndedChild:
 
 @dataclass(frozen=True)
 class RestartRule:
-    """A robot's own rule, from its scenario entry (``restart``, ``max_restarts``)."""
+    """A robot's own rule, from its scenario entry (``restart``, ``max_restarts``), or the
+    router's (``[router]``)."""
 
     restart: Literal["never", "on-failure"]
     max_restarts: int
@@ -70,6 +72,11 @@ class Decision:
     """The run's exit code, for ``Action.END_RUN`` only."""
 
 
+def _restarts_left(ended: EndedChild, rule: RestartRule | None) -> bool:
+    return (rule is not None and rule.restart == "on-failure"
+            and ended.restarts < rule.max_restarts)
+
+
 def decide(
     ended: EndedChild, rule: RestartRule | None, on_failure: Literal["stop", "continue"]
 ) -> Decision:
@@ -78,14 +85,14 @@ def decide(
 
     A robot that exits 0 is done and the run carries on. The supervisor ends the run when
     it exits: with 0 when it did (the run is over), else 1. Without the router or the
-    recorder the run cannot go on, whatever their exit code.
+    recorder the run cannot go on, whatever their exit code (a router with a restart
+    rule of its own is ``decide_router``'s).
     """
     failed = ended.exit_code != 0
     if ended.role == "robot":
         if not failed:
             return Decision(Action.CARRY_ON, report=False)
-        if (rule is not None and rule.restart == "on-failure"
-                and ended.restarts < rule.max_restarts):
+        if _restarts_left(ended, rule):
             return Decision(Action.RESTART, report=True)
         if on_failure == "continue":
             return Decision(Action.CARRY_ON, report=True)
@@ -93,6 +100,15 @@ def decide(
     if ended.role == "supervisor":
         return Decision(Action.END_RUN, report=failed,
                         exit_code=EXIT_FAILED if failed else EXIT_OK)
+    return Decision(Action.END_RUN, report=True, exit_code=EXIT_FAILED)
+
+
+def decide_router(ended: EndedChild, rule: RestartRule) -> Decision:
+    """What to do about a router that ended, under the scenario's ``[router]`` rule: start
+    it again on the same endpoint while it has restarts left (its clients reconnect to it
+    by themselves within about 0.3 s), else end the run as ``decide`` does."""
+    if _restarts_left(ended, rule):
+        return Decision(Action.RESTART, report=True)
     return Decision(Action.END_RUN, report=True, exit_code=EXIT_FAILED)
 
 

@@ -13,9 +13,19 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel
 
+from bus.keys import parse_key
+from robots.scenario import Scenario
 from supervisor.offline.ideal import IdealComparison, against_ideal
-from supervisor.offline.latency import AgeReport, TopicReport, age_report, topic_report
-from supervisor.offline.series import LoadedLog, RobotSeries
+from supervisor.offline.latency import (
+    AgeReport,
+    ClockOffset,
+    TopicReport,
+    age_report,
+    leader_age_clock_offset,
+    topic_clock_offset,
+    topic_report,
+)
+from supervisor.offline.series import LoadedLog, RobotSeries, TopicSeries
 
 __all__ = [
     "SETTLE_BAND_M",
@@ -24,7 +34,9 @@ __all__ = [
     "LoadedLog",
     "RobotSeries",
     "analyze_series",
+    "clock_offsets",
     "settle_time_s",
+    "starved_followers",
 ]
 
 Array = NDArray[np.float64]
@@ -59,6 +71,10 @@ class AnalysisReport(BaseModel):
     problem: str | None
     followers: list[FollowerReport]
     topics: list[TopicReport] = []
+    starved: list[str] = []
+    """Followers that never had a usable leader state (``starved_followers``)."""
+    clock_offsets: list[ClockOffset] = []
+    """Links whose two clocks disagree (``supervisor.offline.latency.ClockOffset``)."""
 
 
 def settle_time_s(time_s: Array, error_m: Array, band_m: float = SETTLE_BAND_M) -> float | None:
@@ -68,6 +84,20 @@ def settle_time_s(time_s: Array, error_m: Array, band_m: float = SETTLE_BAND_M) 
         return float(time_s[0]) if time_s.size else None
     last = int(outside[-1])
     return None if last + 1 >= time_s.size else float(time_s[last + 1])
+
+
+def starved_followers(log: LoadedLog, scenario: Scenario | None = None) -> list[str]:
+    """The followers that never tracked their leader in the log: no leader state of
+    theirs was ever usable (none arrived, or every one was rejected or stale). The
+    followers are ``scenario``'s (or the log's own scenario's), so one that recorded
+    nothing counts too; without a scenario, the log's robots that had a leader."""
+    scenario = scenario if scenario is not None else log.scenario
+    if scenario is not None:
+        followers = [r.id for r in scenario.robots if r.leader is not None]
+    else:
+        followers = [rid for rid, s in log.robots.items() if s.leader_id is not None]
+    return sorted(rid for rid in followers
+                  if rid not in log.robots or "tracking" not in log.robots[rid].modes)
 
 
 def analyze_series(
@@ -109,4 +139,23 @@ def analyze_series(
         problem=log.problem if log.truncated else None,
         followers=followers,
         topics=[topic_report(log.topics[t]) for t in sorted(log.topics)],
+        starved=starved_followers(log),
+        clock_offsets=clock_offsets(log),
     )
+
+
+def _sender(series: TopicSeries) -> str:
+    info = parse_key(series.topic)
+    if info is not None and info.kind == "state" and info.name is not None:
+        return f"robot {info.name}"
+    return series.topic
+
+
+def clock_offsets(log: LoadedLog) -> list[ClockOffset]:
+    """Every link of the log whose clocks disagree: each topic's sender against the
+    recorder, then each follower against its leader."""
+    found = [topic_clock_offset(log.topics[t], _sender(log.topics[t]))
+             for t in sorted(log.topics)]
+    found += [leader_age_clock_offset(log.robots[r]) for r in sorted(log.robots)
+              if log.robots[r].leader_id is not None]
+    return [c for c in found if c is not None]

@@ -8,7 +8,7 @@ from pathlib import Path
 from supervisor.offline.analysis import analyze_series
 from supervisor.offline.log_series import load_series
 from supervisor.offline.progress import Progress
-from supervisor.offline.report import print_follower_table, print_network_tables
+from supervisor.offline.report import print_follower_table, print_network_tables, print_warnings
 
 __all__ = ["run_analyze"]
 
@@ -30,6 +30,7 @@ def run_analyze(
     print(f"{log_path}: {name}, {report.messages} messages, {len(log.robots)} robots")
     print_follower_table(report.followers, sys.stdout)
     print_network_tables(report.topics, report.followers, sys.stdout)
+    print_warnings(report, sys.stderr)
     if against_ideal and log.scenario is None:
         print("warning: no scenario stored in the log; cannot compare with the ideal run",
               file=sys.stderr)

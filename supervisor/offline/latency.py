@@ -16,8 +16,49 @@ from pydantic import BaseModel
 from supervisor.offline.series import RobotSeries, TopicSeries
 
 __all__ = [
-    "AgeBin", "AgeReport", "TopicReport", "age_report", "leader_age_ms", "sequence_gaps",
+    "IMPLAUSIBLE_DELAY_MS", "AgeBin", "AgeReport", "ClockOffset", "TopicReport", "age_report",
+    "leader_age_clock_offset", "leader_age_ms", "sequence_gaps", "topic_clock_offset",
     "topic_report"]
+
+IMPLAUSIBLE_DELAY_MS = (-1.0, 1000.0)
+"""The smallest one-way delay of a link between two clocks is plausible within these
+bounds (ms): below, a message arrived before it was sent; above, not one of the link's
+messages came through in under a second. Outside them the two clocks disagree."""
+
+
+class ClockOffset(BaseModel):
+    """Two clocks of one link that disagree: ``sender``'s stamps against ``receiver``'s
+    (the recorder's receipt time, or a follower's own stamp for the leader state it
+    used). ``min_delay_ms`` is the smallest delay seen; ``offset_ms`` estimates how far
+    the sender's clock is ahead of the receiver's (its negative: behind), taking the
+    fastest message to have taken no time."""
+
+    link: str
+    sender: str
+    receiver: str
+    messages: int
+    min_delay_ms: float
+    offset_ms: float
+
+    def line(self) -> str:
+        """One line for a person: what was seen and the offset it implies."""
+        ahead = "ahead of" if self.offset_ms > 0 else "behind"
+        return (f"clock offset on {self.link}: delays from {self.min_delay_ms:.1f} ms over "
+                f"{self.messages} messages; {self.sender}'s clock is about "
+                f"{abs(self.offset_ms):.0f} ms {ahead} {self.receiver}'s, so its latencies "
+                f"and ages are off by as much")
+
+
+def _clock_offset(link: str, sender: str, receiver: str, delay_ns: NDArray[np.int64]
+                  ) -> ClockOffset | None:
+    if delay_ns.size == 0:
+        return None
+    min_ms = float(delay_ns.min()) / 1e6
+    low, high = IMPLAUSIBLE_DELAY_MS
+    if low <= min_ms <= high:
+        return None
+    return ClockOffset(link=link, sender=sender, receiver=receiver,
+                       messages=int(delay_ns.size), min_delay_ms=min_ms, offset_ms=-min_ms)
 
 
 class TopicReport(BaseModel):
@@ -81,6 +122,23 @@ def topic_report(series: TopicSeries) -> TopicReport:
         latency_ms_p99=float(p99),
         latency_ms_max=float(latency_ms.max()) if latency_ms.size else 0.0,
     )
+
+
+def topic_clock_offset(series: TopicSeries, sender: str) -> ClockOffset | None:
+    """The clock offset between ``sender`` (who stamped the topic's messages) and the
+    recorder, if its latencies (``log_time - publish_time``) are implausible."""
+    return _clock_offset(f"{sender} -> recorder", sender, "the recorder",
+                         series.log_time_ns - series.publish_time_ns)
+
+
+def leader_age_clock_offset(series: RobotSeries) -> ClockOffset | None:
+    """The clock offset between a follower and its leader, if the ages of the leader
+    states it used (its stamp minus theirs) are implausible."""
+    age_ns = series.stamp_ns - series.leader_stamp_ns
+    used = series.leader_stamp_ns >= 0
+    leader = series.leader_id or "its leader"
+    return _clock_offset(f"{leader} -> {series.robot_id}", leader, series.robot_id,
+                         age_ns[used])
 
 
 def leader_age_ms(series: RobotSeries) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:

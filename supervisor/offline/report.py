@@ -5,10 +5,21 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TextIO
 
-from supervisor.offline.analysis import FollowerReport
+from supervisor.offline.analysis import AnalysisReport, FollowerReport
 from supervisor.offline.latency import TopicReport
 
-__all__ = ["print_follower_table", "print_network_tables"]
+__all__ = ["print_follower_table", "print_network_tables", "print_warnings"]
+
+
+def print_warnings(report: AnalysisReport, out: TextIO) -> None:
+    """One ``warning:`` line per follower that never had a usable leader state (the
+    follower table leaves it out: it has no error to show) and per link whose clocks
+    disagree, with the offset estimated."""
+    for rid in report.starved:
+        print(f"warning: follower {rid} never had a usable leader state (none arrived, or "
+              f"every one was rejected or stale); it is not in the table", file=out)
+    for offset in report.clock_offsets:
+        print(f"warning: {offset.line()}", file=out)
 
 
 def print_follower_table(followers: Sequence[FollowerReport], out: TextIO) -> None:
