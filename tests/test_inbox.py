@@ -198,3 +198,54 @@ def test_only_the_first_start_message_counts() -> None:
     _start(inbox, lockstep=False)
     assert inbox.started.is_set()
     assert inbox.start is not None and inbox.start.lockstep
+
+
+def test_a_flood_of_garbage_on_the_leaders_key_does_not_push_out_its_valid_state() -> None:
+    inbox = _inbox()
+    _start(inbox, lockstep=False)
+    _leader(inbox, _state(seq=3, sim_time_s=0.06))
+    for garbage in (b"", b"not json", b"{}", b'{"seq": 9}') * 1000:
+        inbox.on_leader(_Sample(garbage, state_key(FLEET, "leader")))
+    newest = inbox.newest("leader")
+    assert newest is not None and newest.seq == 3
+    assert inbox.rejected == 4000
+
+
+@pytest.mark.parametrize("offset_s", [-2.0, -0.15, 0.15, 2.0])
+def test_a_leader_whose_clock_is_off_by_seconds_is_taken_and_its_offset_learnt(
+    offset_s: float,
+) -> None:
+    inbox = _inbox()
+    # The run started 5 s ago: every leader's own clock, however off, is past its start.
+    inbox.on_start(_sample(StartMessage(seq=0, stamp_ns=1, start_ns=time.time_ns() - 5 * 10**9,
+                                        lockstep=False, duration_s=20.0), start_key(FLEET)))
+    offset_ns = round(offset_s * 1e9)
+    for seq in range(3):
+        stamp = time.time_ns() + offset_ns
+        assert _leader(inbox, _state(seq=seq, sim_time_s=0.02 * seq, stamp_ns=stamp)) == 0
+    newest = inbox.newest("leader")
+    assert newest is not None and newest.seq == 2
+    assert abs(inbox.clock_offset_ns("leader") - offset_ns) < 50_000_000  # less its delivery
+
+
+def test_once_its_offset_is_known_a_stamp_beyond_it_is_from_the_future() -> None:
+    inbox = _inbox()
+    _start(inbox, lockstep=False)
+    assert _leader(inbox, _state(seq=0, stamp_ns=time.time_ns() + 2 * 10**9)) == 0
+    assert _leader(inbox, _state(seq=1, stamp_ns=time.time_ns() + 4 * 10**9)) == 1
+
+
+def test_a_leader_restarted_afresh_replaces_a_stale_state_whatever_its_seq() -> None:
+    timeout_ns = 100_000_000
+    inbox = Inbox("follower", MIN_SEPARATION_M, LinkImpairment(
+        0.0, 0.0, 0.0, np.random.default_rng(0)), timeout_ns)
+    _start(inbox, lockstep=False)
+    _leader(inbox, _state(seq=50, sim_time_s=1.0))
+    _leader(inbox, _state(seq=0, sim_time_s=0.0))
+    newest = inbox.newest("leader")
+    assert newest is not None and newest.seq == 50  # the one in use is fresh: kept
+    with inbox.changed:
+        inbox.received_ns["leader"] -= 2 * timeout_ns  # ... until it is stale
+    _leader(inbox, _state(seq=1, sim_time_s=0.02))
+    newest = inbox.newest("leader")
+    assert newest is not None and newest.seq == 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 from pathlib import Path
@@ -15,6 +16,8 @@ from mcap.reader import make_reader
 from bus.keys import scenario_key, state_key
 from bus.messages import Pose2D, RobotState, Twist2D, WheelSpeeds, decode, stamp_encoded_state
 from bus.recording import LogReader, LogWriter
+from bus.recording.full_disk import FullDiskFile
+from bus.recording.writer import RecorderCounts
 from robots.errors import LogError
 from robots.scenario import Scenario
 from robots.simulation import simulate
@@ -140,3 +143,71 @@ def test_a_simulated_log_s_states_are_the_bytes_the_model_itself_writes(tmp_path
         state = RobotState.model_validate_json(m.data)
         assert m.data == state.model_dump_json().encode()
         assert (m.sequence, m.publish_time_ns) == (state.seq, state.stamp_ns)
+
+
+def test_the_recorders_counts_are_stored_in_the_file_and_read_back_from_its_summary(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "counts.mcap"
+    counts = RecorderCounts(received=10, written=7, invalid=2, dropped=3, dropped_bytes=300)
+    with LogWriter(path) as w:
+        w.write(state_key("f", "leader"), _state(0), log_time_ns=1)
+        w.add_recorder_counts(counts)
+    assert LogReader(path).recorder_counts() == counts
+    reader = LogReader(path)
+    list(reader.messages())
+    assert reader.recorder_counts() == counts  # also from the metadata read on the way
+
+
+def test_a_file_without_recorder_counts_has_none(tmp_path: Path) -> None:
+    path = tmp_path / "none.mcap"
+    with LogWriter(path) as w:
+        w.write(state_key("f", "leader"), _state(0), log_time_ns=1)
+    assert LogReader(path).recorder_counts() is None
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-40])
+    assert LogReader(cut).recorder_counts() is None
+
+
+def test_recorder_counts_that_do_not_parse_read_as_zero() -> None:
+    counts = RecorderCounts.from_metadata({"received": "12", "dropped": "x", "written": "-4"})
+    assert counts == RecorderCounts(received=12, written=0, invalid=0, dropped=0,
+                                    dropped_bytes=0)
+
+
+def test_a_full_disk_refuses_the_write_that_crosses_its_budget_and_every_one_after(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "full.bin"
+    with FullDiskFile(path, 10) as f:
+        assert f.write(b"12345") == 5
+        with pytest.raises(OSError, match="No space left") as exc:
+            f.write(b"123456")
+        assert exc.value.errno == errno.ENOSPC
+        with pytest.raises(OSError):
+            f.write(b"1")
+        with pytest.raises(OSError):
+            f.flush()
+    assert path.read_bytes() == b"12345"
+
+
+def test_a_writer_abandoned_on_a_full_disk_leaves_its_flushed_chunks_readable(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "full.mcap"
+    written = 0
+    with FullDiskFile(path, 20_000) as f:
+        writer = LogWriter(f)
+        with pytest.raises(OSError):
+            for seq in range(100_000):
+                writer.write(state_key("f", "leader"), _state(seq), log_time_ns=seq)
+                written += 1
+                if seq % 20 == 0:
+                    writer.flush()
+        writer.abandon()
+        writer.abandon()  # idempotent
+    reader = LogReader(path)
+    seqs = [m.sequence for m in reader.messages()]
+    assert reader.truncated
+    assert seqs == list(range(len(seqs)))
+    assert written - 21 <= len(seqs) <= written  # at most the chunk being flushed is lost

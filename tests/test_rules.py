@@ -1,5 +1,6 @@
-"""Tests for robots.rules: leader freshness, states from the future, the minimum
-separation of a command, and the reference a leader switch starts from."""
+"""Tests for robots.rules: leader freshness, states from the future, a link's clock
+offset, the minimum separation of a command, and the reference a leader switch starts
+from."""
 
 from __future__ import annotations
 
@@ -14,11 +15,15 @@ from robots.decision import LeaderRef, LeaderSample, Pose
 from robots.plant import step_pose
 from robots.reference import ReferenceChange, ReferenceSample, ReferenceSchedule
 from robots.rules import (
+    CLOCK_WINDOW_NS,
     FUTURE_TOLERANCE_NS,
+    MAX_CLOCK_OFFSET_NS,
+    LinkClock,
     below_min_separation,
     formation_coordinates,
     leader_is_fresh,
     reference_after_switch,
+    supersedes,
     why_from_the_future,
 )
 
@@ -193,3 +198,93 @@ def test_a_switch_measures_against_the_new_leader_carried_forward_to_the_switch(
                                  ReferenceChange(4.0, 2.0, 0.35), 4.0)
     start = ref.sample(4.0)
     assert (float(start.l_m), float(start.phi_rad)) == pytest.approx((0.5, -1.0), abs=1e-12)
+
+
+SECOND_NS = 1_000_000_000
+
+
+def test_a_link_clock_knows_no_offset_before_its_first_state() -> None:
+    assert LinkClock().offset_ns is None
+
+
+def test_a_link_clock_takes_the_fastest_delivery_as_the_offset_of_a_skewed_sender() -> None:
+    # A sender 2 s ahead; its states take 1 to 5 ms to arrive.
+    clock = LinkClock()
+    for k, delay_ns in enumerate((5_000_000, 1_000_000, 3_000_000)):
+        received = NOW_NS + k * 20_000_000
+        clock = clock.observed(received, received + 2 * SECOND_NS - delay_ns)
+    assert clock.offset_ns == 2 * SECOND_NS - 1_000_000
+
+
+def test_a_link_clock_forgets_states_older_than_its_window() -> None:
+    clock = LinkClock().observed(NOW_NS, NOW_NS + 5 * SECOND_NS)  # once 5 s ahead
+    later = NOW_NS + CLOCK_WINDOW_NS + SECOND_NS
+    clock = clock.observed(later, later)  # now on time
+    assert clock.offset_ns == 0
+    assert len(clock.seconds) == 1
+
+
+def test_a_link_clock_stays_bounded_whatever_the_rate() -> None:
+    clock = LinkClock()
+    for k in range(5_000):  # 5,000 states over 50 s
+        received = NOW_NS + k * 10_000_000
+        clock = clock.observed(received, received)
+    assert len(clock.seconds) <= CLOCK_WINDOW_NS // SECOND_NS
+
+
+@pytest.mark.parametrize("offset_ns", [-2 * SECOND_NS, -150_000_000, 0, 150_000_000,
+                                       2 * SECOND_NS])
+def test_a_leader_state_from_a_skewed_clock_is_fresh_when_just_received(offset_ns: int) -> None:
+    stamp = NOW_NS + offset_ns - 1_000_000  # sent 1 ms ago by the sender's clock
+    assert leader_is_fresh(NOW_NS, NOW_NS, stamp, TIMEOUT_NS, offset_ns)
+    assert why_from_the_future(stamp, 2.0, NOW_NS, None, offset_ns) is None
+
+
+@pytest.mark.parametrize("offset_ns", [-2 * SECOND_NS, 0, 2 * SECOND_NS])
+def test_a_backlog_from_a_skewed_clock_is_still_old_news(offset_ns: int) -> None:
+    stamp = NOW_NS + offset_ns - 10 * TIMEOUT_NS  # sent long ago, received just now
+    assert not leader_is_fresh(NOW_NS, NOW_NS, stamp, TIMEOUT_NS, offset_ns)
+
+
+def test_a_stamp_beyond_the_links_offset_is_from_the_future() -> None:
+    offset = 2 * SECOND_NS
+    assert why_from_the_future(NOW_NS + offset + FUTURE_TOLERANCE_NS, 0.0, NOW_NS, None,
+                               offset) is None
+    assert why_from_the_future(NOW_NS + offset + FUTURE_TOLERANCE_NS + 1, 0.0, NOW_NS, None,
+                               offset) == "stamped in the future"
+
+
+def test_the_first_state_of_a_link_is_refused_only_beyond_the_largest_offset_taken_for_skew(
+) -> None:
+    assert why_from_the_future(NOW_NS + 30 * SECOND_NS, 0.0, NOW_NS, None, None) is None
+    assert why_from_the_future(NOW_NS + MAX_CLOCK_OFFSET_NS + 1, 0.0, NOW_NS, None,
+                               None) == "stamped in the future"
+
+
+@pytest.mark.parametrize("offset_ns", [-2 * SECOND_NS, 2 * SECOND_NS])
+def test_sim_time_is_checked_against_the_leaders_own_stamp_not_this_clock(offset_ns: int
+                                                                          ) -> None:
+    # The leader is 2 s into the run by its own clock, whatever this clock reads.
+    stamp = START_NS + 2 * SECOND_NS + offset_ns
+    assert why_from_the_future(stamp, 2.0 + offset_ns / 1e9, NOW_NS, START_NS,
+                               offset_ns) is None
+    assert why_from_the_future(stamp, 2.0 + offset_ns / 1e9 + 1.001, NOW_NS, START_NS,
+                               offset_ns) is not None
+
+
+@pytest.mark.parametrize(
+    ("seq", "sim_time_s", "current_fresh", "replaces"),
+    [
+        (5, 0.10, True, True),
+        (4, 0.08, True, False),
+        (3, 0.06, True, False),
+        (10**6, 0.0, True, False),
+        (0, 0.0, False, True),
+    ],
+    ids=["later by seq and sim time", "the one in use again", "older", "a later seq with an "
+         "earlier sim time", "anything, once the one in use is stale"],
+)
+def test_a_leader_state_supersedes_the_one_in_use_only_if_later_by_both_or_that_one_is_stale(
+    seq: int, sim_time_s: float, current_fresh: bool, replaces: bool
+) -> None:
+    assert supersedes(seq, sim_time_s, 4, 0.08, current_fresh) is replaces
