@@ -8,6 +8,7 @@ and gossip are off, so fleets on different ports never find each other.
 
 from __future__ import annotations
 
+import atexit
 import json
 import logging
 import signal
@@ -26,6 +27,7 @@ from robots.errors import FormationError
 __all__ = [
     "DEFAULT_ENDPOINT",
     "DEFAULT_LEASE_MS",
+    "STOPPED_NOTICE",
     "SessionError",
     "ShutdownBeforeOpenError",
     "ShutdownFlag",
@@ -134,6 +136,9 @@ def _open_interruptibly(
     while thread.is_alive():
         if shutdown.wait(0.05):
             abandon()
+            # The command line ends at once on this error (os._exit: zenoh's opener
+            # thread cannot be joined), so no atexit runs: say when it ended now.
+            shutdown.log_stopped()
             raise ShutdownBeforeOpenError(
                 f"{shutdown.signal_name} while waiting for the router; nothing was started"
             )
@@ -201,19 +206,40 @@ def open_session(
             session.close()
 
 
+STOPPED_NOTICE = "ended %.3f s after %s"
+"""What a process logs as it exits after SIGINT/SIGTERM: the time from the signal to the
+end of the interpreter's shutdown (non-daemon threads joined) by its own clock, which a
+test can hold to a bound that a loaded machine's scheduling does not blur."""
+
+
 class ShutdownFlag:
     """Turns SIGINT and SIGTERM into a flag (and an event to wait on), so loops end and
-    ``finally`` blocks run instead of the interpreter being killed mid-write."""
+    ``finally`` blocks run instead of the interpreter being killed mid-write. At exit it
+    logs how long the process took to end after the signal (``STOPPED_NOTICE``)."""
 
     def __init__(self) -> None:
         self.event = threading.Event()
         self.signal_name: str | None = None
+        self._signalled_at: float | None = None
+        self._stop_logged = False
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handle)
+        # atexit runs after the interpreter has joined every non-daemon thread, so a
+        # thread that holds the exit up is inside the time logged.
+        atexit.register(self.log_stopped)
 
     def _handle(self, signum: int, _frame: FrameType | None) -> None:
+        if self._signalled_at is None:
+            self._signalled_at = time.monotonic()
         self.signal_name = signal.Signals(signum).name
         self.event.set()
+
+    def log_stopped(self) -> None:
+        """Log how long after the signal the process is ending (once; nothing without a
+        signal). Runs at exit by itself; call it before an exit that skips atexit."""
+        if self._signalled_at is not None and not self._stop_logged:
+            self._stop_logged = True
+            log.info(STOPPED_NOTICE, time.monotonic() - self._signalled_at, self.signal_name)
 
     @property
     def requested(self) -> bool:

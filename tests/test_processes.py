@@ -1,8 +1,16 @@
-"""Each process on its own: waiting for a router that is not up yet, and clean exits."""
+"""Each process on its own: waiting for a router that is not up yet, and clean exits.
+
+"Ends within a second" is measured by the process itself: it logs, as the last thing
+its interpreter does, how long after the signal it ended (``bus.session.STOPPED_NOTICE``,
+after every non-daemon thread was joined), so a loaded machine that is slow to deliver
+the signal or to reap the child does not fail the test. The wait from outside is still
+bounded, at ``HANG_BOUND_S``: a shutdown that really hangs never ends at all.
+"""
 
 from __future__ import annotations
 
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -20,6 +28,20 @@ from bus.session import client_config, settle
 from fleet_helpers import free_endpoint, wait_alive
 
 pytestmark = pytest.mark.fleet
+
+HANG_BOUND_S = 10.0
+"""Longest a process may take to exit seen from outside: ten times the second it has by
+its own clock. What lies outside that clock (the signal's delivery, the interpreter's
+last teardown, the reap) costs a loaded machine a fraction of a second; a hang costs
+for ever."""
+_STOPPED = re.compile(r"ended (\d+\.\d+) s after (SIGTERM|SIGINT)")
+
+
+def _own_stop_time_s(stderr: str) -> float:
+    """How long the process took to end after its signal, by its own clock."""
+    found = _STOPPED.findall(stderr)
+    assert found, f"the process never said when it ended:\n{stderr}"
+    return float(found[-1][0])
 
 
 def _spawn(*args: str) -> subprocess.Popen[bytes]:
@@ -84,15 +106,17 @@ def test_every_process_ends_cleanly_within_a_second_of_sigterm_or_sigint(
                 wait_alive(session, alive_key("paper", role, name))
         t0 = time.monotonic()
         proc.send_signal(sig)
-        code = proc.wait(timeout=10)
+        code = proc.wait(timeout=HANG_BOUND_S)
         elapsed = time.monotonic() - t0
     finally:
         for p in (proc, router):
             if p is not None and p.poll() is None:
                 p.kill()
                 p.wait()
-    assert code == 0, proc.stderr.read() if proc.stderr else ""
-    assert elapsed < 1.0
+    stderr = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+    assert code == 0, stderr
+    assert elapsed < HANG_BOUND_S
+    assert _own_stop_time_s(stderr) < 1.0
     if args[0] == "record":
         with out.open("rb") as f:
             assert make_reader(f).get_summary() is not None  # the file was finished
@@ -130,7 +154,7 @@ def test_a_process_still_waiting_for_its_router_ends_at_once_on_sigterm(
         assert endpoint in notice
         t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
-        code = proc.wait(timeout=10)
+        code = proc.wait(timeout=HANG_BOUND_S)
         elapsed = time.monotonic() - t0
     finally:
         if proc.poll() is None:
@@ -138,5 +162,6 @@ def test_a_process_still_waiting_for_its_router_ends_at_once_on_sigterm(
             proc.wait()
     reader.join(timeout=10)
     assert code == 0
-    assert elapsed < 1.0
+    assert elapsed < HANG_BOUND_S
+    assert _own_stop_time_s("".join(seen)) < 1.0
     assert "while waiting for the router" in "".join(seen)

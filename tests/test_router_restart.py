@@ -1,0 +1,166 @@
+"""A router killed and restarted mid-run: processes started by hand reconnect and go on,
+the supervisor tells its own lost link from the robots' deaths and carries on (the
+scheduled change that fell in the gap goes out late), and ``formation run`` restarts its
+router under ``[router] restart``.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
+from supervisor.offline.log_series import load_series
+
+pytestmark = pytest.mark.fleet
+
+OUTAGE_S = 2.0
+"""How long the router stays down: the fault itself (the issue's probe used 2 s), not a
+wait for anything."""
+
+FLEET = """
+name = "{name}"
+duration_s = {duration}
+leader_timeout_s = 0.3
+{router}
+[robot]
+gains = [1.5, 1.5]
+[[robots]]
+id = "leader"
+trajectory = {{ kind = "line", speed_mps = 0.05 }}
+[[robots]]
+id = "f1"
+leader = "leader"
+l_m = 0.3
+{commands}
+"""
+
+CHANGE = """
+[[commands]]
+at_s = {at_s}
+robot = "f1"
+l_m = 0.4
+duration_s = 1.0
+"""
+
+
+def _spawn(*args: str, log: Path) -> subprocess.Popen[bytes]:
+    with log.open("ab") as out:
+        return subprocess.Popen([sys.executable, "-m", "supervisor.cli", *args],
+                                stdout=out, stderr=subprocess.STDOUT)
+
+
+@pytest.fixture
+def by_hand(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
+    """Start ``formation ARGS`` processes by hand; every one is stopped at the end."""
+    started: list[subprocess.Popen[bytes]] = []
+
+    def start(*args: str, name: str) -> subprocess.Popen[bytes]:
+        proc = _spawn(*args, log=tmp_path / f"{name}.log")
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def _router_up(endpoint: str, start: Callable[..., subprocess.Popen[bytes]]
+               ) -> subprocess.Popen[bytes]:
+    """A router on ``endpoint``, started again until it binds (the old one's port may take
+    a moment to be free after SIGKILL), bounded."""
+    deadline = time.monotonic() + 30.0
+    while True:
+        router = start("router", "--listen", endpoint, name="router")
+        try:
+            router.wait(timeout=1.0)  # exits at once when it cannot listen
+        except subprocess.TimeoutExpired:
+            return router
+        assert time.monotonic() < deadline, "the router never came back up"
+
+
+def test_a_router_killed_and_restarted_ends_nothing_and_the_supervisor_goes_on(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path],
+    by_hand: Callable[..., subprocess.Popen[bytes]],
+) -> None:
+    # The change is due 0.5 s after the kill at sim time 3 (it is sent 0.5 s ahead of
+    # its start): it falls in the outage and must go out when the router is back.
+    scenario = write_scenario(FLEET.format(name="rr", duration=14.0, router="",
+                                           commands=CHANGE.format(at_s=4.0)), "rr")
+    endpoint = free_endpoint()
+    connect = ["--connect", endpoint]
+    record = tmp_path / "rr.mcap"
+    router = _router_up(endpoint, by_hand)
+    recorder = by_hand("record", str(record), "--fleet", "rr", *connect, name="recorder")
+    supervisor = by_hand("supervisor", str(scenario), *connect, "--wait-for-recorder",
+                         name="supervisor")
+    robots = [by_hand("robot", str(scenario), "--id", rid, *connect, name=rid)
+              for rid in ("leader", "f1")]
+    watch = FleetWatcher(endpoint, "rr")
+    try:
+        watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 3.0, 60.0)
+        router.kill()
+        router.wait()
+        killed = len(watch.states)
+        threading.Event().wait(OUTAGE_S)
+        assert supervisor.poll() is None, "the supervisor took the router's loss for the end"
+        router = _router_up(endpoint, by_hand)
+        # Everyone reconnects by themselves; the change sent late still takes effect.
+        watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking",
+                       after=killed, timeout_s=30.0)
+        watch.wait_for(lambda s: s.robot_id == "f1" and s.reference is not None
+                       and s.reference.l_m == pytest.approx(0.4), after=killed, timeout_s=30.0)
+        status = formation("command", "status", "--json", "--fleet", "rr", *connect,
+                           timeout_s=30)
+        assert status.returncode == 0, status.stderr
+        assert all(r["alive"] for r in json.loads(status.stdout)["robots"])
+        assert supervisor.wait(timeout=60) == 0  # the run went to its end
+        for robot in robots:
+            assert robot.wait(timeout=30) == 0
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(timeout=30) == 0
+    finally:
+        watch.__exit__()
+    log = (tmp_path / "supervisor.log").read_text(errors="replace")
+    assert "lost the router" in log
+    assert "router back" in log
+    assert "every robot is gone" not in log
+    assert "f1" in load_series(record).robots
+
+
+def test_formation_run_restarts_a_killed_router_under_its_restart_rule_and_says_so(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path],
+) -> None:
+    scenario = write_scenario(FLEET.format(
+        name="rrun", duration=12.0, router='[router]\nrestart = "on-failure"', commands=""),
+        "rrun")
+    endpoint = free_endpoint()
+    run = start_fleet(scenario, tmp_path / "rrun.mcap", endpoint)
+    try:
+        with FleetWatcher(endpoint, "rrun") as watch:
+            watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 2.0, 60.0)
+            (line,) = [p for p in processes_mentioning(endpoint)
+                       if "supervisor.cli router" in p and "python" in p]
+            killed = len(watch.states)
+            subprocess.run(["kill", "-KILL", line.split(":", 1)[0]], check=True)
+            watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking",
+                           after=killed, timeout_s=30.0)
+        out, _ = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0, out
+    assert "router 'router' exited with signal SIGKILL" in out
+    assert "restarting the router (1 of 3)" in out
+    assert not processes_mentioning(endpoint)
