@@ -7,7 +7,7 @@ tests feed them stand-in samples: no session, no process.
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -205,7 +205,7 @@ def test_a_flood_of_garbage_on_the_leaders_key_does_not_push_out_its_valid_state
     _start(inbox, lockstep=False)
     _leader(inbox, _state(seq=3, sim_time_s=0.06))
     for garbage in (b"", b"not json", b"{}", b'{"seq": 9}') * 1000:
-        inbox.on_leader(_Sample(garbage, state_key(FLEET, "leader")))
+        inbox.on_leader(cast(Any, _Sample(garbage, state_key(FLEET, "leader"))))
     newest = inbox.newest("leader")
     assert newest is not None and newest.seq == 3
     assert inbox.rejected == 4000

@@ -6,6 +6,7 @@ import errno
 import io
 import json
 from pathlib import Path
+from typing import IO, cast
 
 import jsonschema
 import pytest
@@ -197,7 +198,7 @@ def test_a_writer_abandoned_on_a_full_disk_leaves_its_flushed_chunks_readable(
     path = tmp_path / "full.mcap"
     written = 0
     with FullDiskFile(path, 20_000) as f:
-        writer = LogWriter(f)
+        writer = LogWriter(cast(IO[bytes], f))
         with pytest.raises(OSError):
             for seq in range(100_000):
                 writer.write(state_key("f", "leader"), _state(seq), log_time_ns=seq)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import queue
 import threading
-import time
 from collections.abc import Iterator
 
 import zenoh
@@ -27,6 +26,7 @@ from bus.messages import (
     TickMessage,
     decode,
 )
+from robots.node.clock import RobotClock
 from robots.rules import LinkClock, below_min_separation, supersedes, why_from_the_future
 
 __all__ = ["MAX_QUEUED_TICKS", "Inbox"]
@@ -43,12 +43,15 @@ class Inbox:
     ``min_separation_m`` is the smallest l* a command may ask for; ``impairment`` is the
     network impairment applied to leader states in a real-time run; a leader state in use
     older than ``leader_timeout_ns`` (by receipt) gives way to any valid state of its
-    leader, whatever its seq (None: only to a later one).
+    leader, whatever its seq (None: only to a later one). Receipt times are read from
+    ``clock`` (the robot's, by default).
     """
 
     def __init__(self, robot_id: str, min_separation_m: float,
-                 impairment: LinkImpairment, leader_timeout_ns: int | None = None) -> None:
+                 impairment: LinkImpairment, leader_timeout_ns: int | None = None,
+                 clock: RobotClock | None = None) -> None:
         self.robot_id = robot_id
+        self.clock = RobotClock(robot_id) if clock is None else clock
         self.min_separation_m = min_separation_m
         self.impairment = impairment
         self.leader_timeout_ns = leader_timeout_ns
@@ -136,7 +139,7 @@ class Inbox:
         if state.robot_id != key.name:
             self.reject("leader state", f"state of {state.robot_id!r} on {key.name!r}'s key")
             return
-        now = time.time_ns()
+        now = self.clock.now_ns()
         start = self.start
         realtime_start_ns = None if start is None or start.lockstep else start.start_ns
         with self.changed:

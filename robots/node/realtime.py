@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 
 from bus.messages import RobotState, StartMessage
 from robots.node.robot import RobotNode
@@ -36,12 +35,12 @@ def run_realtime(node: RobotNode, start: StartMessage, ticks: int) -> int:
     timeout_ns = round(node.scenario.effective_leader_timeout_s() * 1e9)
     first_ns = start.start_ns + round(node.phase * dt_ns)
     k = 0
-    if time.time_ns() > first_ns + dt_ns:
+    if node.clock.now_ns() > first_ns + dt_ns:
         node.resume()
-        k = math.ceil((time.time_ns() - first_ns) / dt_ns)
+        k = math.ceil((node.clock.now_ns() - first_ns) / dt_ns)
     while k <= ticks and not node.shutdown.requested:
         deadline_ns = first_ns + k * dt_ns
-        now = time.time_ns()
+        now = node.clock.now_ns()
         if now < deadline_ns:
             node.shutdown.wait((deadline_ns - now) / 1e9)
             continue

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from bus.messages import (
 from bus.session import ShutdownFlag
 from robots.decision import Pose, decide
 from robots.fleet import RobotSpec, build_fleet, initial_reference, tick_phases
+from robots.node.clock import RobotClock
 from robots.node.feeds import LeaderFeeds
 from robots.node.inbox import Inbox
 from robots.plant import step_pose
@@ -84,10 +84,12 @@ class RobotNode:
         self.fleet = fleet
         self.shutdown = shutdown
         net = scenario.network
+        self.clock = RobotClock(robot_id)
+        """This robot's wall clock (offset only in tests, ``robots.node.clock``)."""
         self.inbox = Inbox(robot_id, scenario.effective_min_separation_m(),
                            LinkImpairment.seeded(net.delay_ms, net.jitter_ms, net.loss,
                                                  net.seed, robot_id),
-                           round(scenario.effective_leader_timeout_s() * 1e9))
+                           round(scenario.effective_leader_timeout_s() * 1e9), self.clock)
         p = self.spec.initial_pose
         self.pose: Pose = (float(p[0]), float(p[1]), float(p[2]))
         self.twist = (0.0, 0.0)
@@ -248,7 +250,7 @@ class RobotNode:
             raise RuntimeError("RobotNode.publish outside RobotNode.publishing")
         # Serialise first and stamp last, so the stamp is the instant the message leaves.
         data = state.model_dump_json().encode()
-        self._publisher.put(stamp_encoded_state(data, time.time_ns()))
+        self._publisher.put(stamp_encoded_state(data, self.clock.now_ns()))
         self.seq += 1
         self.twist = (decision.v_mps, decision.omega_rad_s)
 
