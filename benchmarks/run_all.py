@@ -40,6 +40,7 @@ QUICK_ARGS: dict[str, list[str]] = {
     "bench_recorder": ["--rates", "20000", "--duration-s", "2"],
     "bench_analyze": ["--ticks", "5000"],
     "bench_memory": ["--robots", "5", "--duration-s", "3"],
+    "bench_soak": ["--robots", "3", "--duration-s", "40", "--warmup-s", "10"],
 }
 """Small sizes per script for ``--quick``; a script not listed runs with its defaults."""
 

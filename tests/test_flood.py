@@ -5,6 +5,7 @@ bounded (what it cannot keep it drops and counts)."""
 from __future__ import annotations
 
 import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -23,12 +24,23 @@ pytestmark = pytest.mark.fleet
 
 FLOOD_S = 6.0
 """How long the stranger floods (bounded; the issue's probe flooded 20 s)."""
-GARBAGE = b"\x00garbage" * 512
-"""4 KiB that no message type accepts."""
+FLOOD_RATE_HZ = 20_000
+"""Garbage messages a second: 400 times the leader's own rate, more than enough to push
+every real state out of a 32-slot ring drained at 50 Hz (which the issue's probe saw),
+yet paced so that the flood does not starve the fleet of CPU on two shared cores (an
+unpaced Python publisher here puts some 70,000 a second and the leader itself then
+misses its ticks)."""
+GARBAGE = b"\x00garbage" * 64
+"""512 bytes that no message type accepts."""
+TRACKING_SHARE = 0.8
+"""Share of the follower's ticks during the flood at which it tracks, at least. Each
+garbage message costs it a callback, and on two cores shared with the flood, the router
+and the recorder (and, here, other test runs: load averages of 8 were seen) some leader
+states arrive later than the 0.3 s leader timeout and it holds for a tick or two; the
+probe of a 32-slot ring saw it hold for good."""
 RSS_BOUND_MB = 150.0
 """The recorder's resident memory at most: its idle ~50 MB and its queue's 32 MiB bound,
-with room for the allocator; without the bound the probe saw it swell past 135 MB on a
-smaller flood and stay there."""
+with room for the allocator (``tests/test_recorder.py`` checks the bound itself)."""
 
 FLEET = """
 name = "flood"
@@ -70,30 +82,40 @@ def test_a_garbage_flood_on_the_leaders_key_keeps_the_formation_and_the_recorder
             with zenoh.open(client_config(endpoint)) as stranger:
                 key = state_key("flood", "leader")
                 publisher = stranger.declare_publisher(key)
-                end = time.monotonic() + FLOOD_S
-                while time.monotonic() < end:
-                    for _ in range(1000):
+                start = time.monotonic()
+                pace = threading.Event()  # never set: its wait is the pacing
+                while (elapsed := time.monotonic() - start) < FLOOD_S:
+                    for _ in range(200):
                         publisher.put(GARBAGE)
-                    sent += 1000
+                    sent += 200
                     peak_mb = max(peak_mb, _rss_mb(recorder_pid))
+                    pace.wait(max(0.0, sent / FLOOD_RATE_HZ - elapsed))
                 publisher.undeclare()
             flood_to = len(watch.states)
             # The follower tracked its leader all through the flood.
             during = [s for s in watch.states[flood_from:flood_to] if s.robot_id == "f1"]
             assert during, "the follower published nothing during the flood"
-            assert sum(s.mode == "tracking" for s in during) >= 0.9 * len(during)
+            tracking = sum(s.mode == "tracking" for s in during)
+            assert tracking >= TRACKING_SHARE * len(during), (
+                f"tracking at {tracking} of {len(during)} ticks")
             watch.wait_for(lambda s: s.robot_id == "f1" and s.rejected_messages > 0,
+                           after=flood_to, timeout_s=20.0)
+            settled_s = during[-1].sim_time_s + 4.0
+            watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= settled_s,
                            after=flood_to, timeout_s=20.0)
     finally:
         if run.poll() is None:
             run.send_signal(signal.SIGINT)
         out, _ = run.communicate(timeout=120)
     assert run.returncode == 130, out
-    assert sent > 10_000
+    assert sent >= 0.8 * FLOOD_RATE_HZ * FLOOD_S
     assert peak_mb < RSS_BOUND_MB, f"the recorder grew to {peak_mb:.0f} MB"
     f1 = load_series(record).robots["f1"]
     own = ~np.isnan(f1.error[:, 0]) & (f1.sim_time_s >= 1.0)
-    assert f1.true_position_error_m[own].max() < 5e-3
+    # Holding a tick or two costs millimetres (the probe's ring: 224 mm, and growing).
+    assert f1.true_position_error_m[own].max() < 20e-3
+    after = own & (f1.sim_time_s >= during[-1].sim_time_s + 3.0)
+    assert after.any() and f1.true_position_error_m[after].max() < 5e-3
     counts = LogReader(record).recorder_counts()
     assert counts is not None
     assert counts.written + counts.dropped == counts.received

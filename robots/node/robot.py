@@ -40,12 +40,14 @@ from robots.reference import ReferenceChange, ReferenceSchedule
 from robots.rules import reference_after_switch
 from robots.scenario import Scenario
 
-__all__ = ["WAIT_SLICE_S", "RobotNode"]
+__all__ = ["STATE_PRIORITY", "WAIT_SLICE_S", "RobotNode"]
 
 log = logging.getLogger("formation.robot")
 
 WAIT_SLICE_S = 0.05
 """Longest uninterrupted wait, so a shutdown request is seen within this time."""
+STATE_PRIORITY = zenoh.Priority.INTERACTIVE_HIGH
+"""Zenoh priority of a robot's states: above the default, below real time."""
 _START_QUERY_TIMEOUT_S = 0.2
 _RESUME_TIMEOUT_S = 2.0
 
@@ -132,8 +134,12 @@ class RobotNode:
         # short wait) and the recording shows the gap.
         congestion = (zenoh.CongestionControl.BLOCK if lockstep
                       else zenoh.CongestionControl.DROP)
+        # Above zenoh's default priority (DATA): the router queues each priority apart,
+        # so a flood put at the default on this key (a stranger without --secure) waits
+        # behind the fleet's own states instead of pushing them out.
         with self.session.declare_publisher(state_key(self.fleet, self.spec.robot_id),
-                                            congestion_control=congestion) as publisher:
+                                            congestion_control=congestion,
+                                            priority=STATE_PRIORITY) as publisher:
             self._publisher = publisher
             try:
                 yield
