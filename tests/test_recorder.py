@@ -7,6 +7,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import IO, cast
 
 import pytest
 import zenoh
@@ -14,9 +15,11 @@ from mcap.reader import make_reader
 
 from bus.keys import alive_key, alive_pattern, tick_key
 from bus.messages import TickMessage
+from bus.recording import LogReader
+from bus.recording import recorder as recorder_module
 from bus.recording.recorder import Recorder
 from bus.session import client_config, open_session, router_config
-from fleet_helpers import free_endpoint
+from fleet_helpers import free_endpoint, wait_alive
 
 pytestmark = pytest.mark.fleet
 
@@ -77,3 +80,64 @@ def test_a_recorder_in_a_with_block_records_then_undeclares_and_finishes_its_fil
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count == 3
         assert [m.sequence for _, _, m in reader.iter_messages()] == [0, 1, 2]
+
+
+class _GatedFile:
+    """A file whose writes wait for ``gate`` (a disk that stalls); ``stalled`` is set once
+    a write is waiting."""
+
+    def __init__(self, path: Path) -> None:
+        self._file = path.open("wb")
+        self.gate = threading.Event()
+        self.gate.set()
+        self.stalled = threading.Event()
+
+    def write(self, data: bytes) -> int:
+        if not self.gate.is_set():
+            self.stalled.set()
+            self.gate.wait(TIMEOUT_S)
+        return self._file.write(data)
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> _GatedFile:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def test_a_recorder_whose_writer_stalls_keeps_a_bounded_queue_and_counts_what_it_drops(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    queued = 50
+    monkeypatch.setattr(recorder_module, "MAX_QUEUED_MESSAGES", queued)
+    endpoint = free_endpoint()
+    path = tmp_path / "stalled.mcap"
+    disk = _GatedFile(path)
+    sent = 2000
+    output = cast(IO[bytes], disk)
+    with (open_session(router_config(endpoint)) as router,
+          open_session(client_config(endpoint)) as client,
+          Recorder(path, FLEET, client, open_output=lambda _: output) as recorder):
+        wait_alive(router, alive_key(FLEET, "recorder", "recorder"))
+        disk.gate.clear()  # the next write stalls: at the first flush, within 0.5 s
+        router.put(tick_key(FLEET), TickMessage(seq=0, stamp_ns=0, tick=0).model_dump_json())
+        assert disk.stalled.wait(TIMEOUT_S)
+        for k in range(1, sent + 1):
+            router.put(tick_key(FLEET), TickMessage(seq=k, stamp_ns=k, tick=k)
+                       .model_dump_json(), congestion_control=zenoh.CongestionControl.BLOCK)
+        assert _wait_until(lambda: recorder.stats.received == sent + 1)
+        # The writer holds the first tick; the queue takes its bound; the rest is dropped.
+        assert recorder.stats.dropped == sent - queued
+        disk.gate.set()
+    stats = recorder.stats
+    assert stats.written + stats.dropped == stats.received == sent + 1
+    assert LogReader(path).recorder_counts() == stats.counts()
