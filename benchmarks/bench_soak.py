@@ -74,16 +74,20 @@ class _Samples:
             self.times_s.setdefault(pid, []).append(now)
             self.rss.setdefault(pid, []).append(rss)
 
-    def slopes(self, warmup_s: float) -> list[tuple[str, float, float, float, int]]:
+    def slopes(self, warmup_s: float, run_s: float
+               ) -> list[tuple[str, float, float, float, int]]:
         """Per process: name, RSS at the end of the warm-up and at the end (MB), slope
-        (MB/min) and samples fitted."""
+        (MB/min) and samples fitted: those from ``warmup_s`` to ``run_s`` after the
+        launch, the steady state (the launcher then loads the recording for its summary,
+        and every process stops)."""
         rows = []
+        launched = min(times[0] for times in self.times_s.values())
         for pid, name in self.names.items():
             if name == "other":
                 continue
             t = np.array(self.times_s[pid])
             r = np.array(self.rss[pid], dtype=np.float64) / _MB
-            keep = t >= t[0] + warmup_s
+            keep = (t >= launched + warmup_s) & (t <= launched + run_s)
             if keep.sum() < 3:
                 continue
             slope = float(np.polyfit(t[keep] / 60.0, r[keep], 1)[0])
@@ -107,7 +111,7 @@ def main() -> int:
             [str(scenario), "--record", str(Path(tmp) / "soak.mcap"), "--quiet"],
             endpoint=free_endpoint(), log=Path(tmp) / "launcher.log",
             timeout_s=args.duration_s + 120.0, poll=samples, poll_s=0.5)
-    rows = samples.slopes(args.warmup_s)
+    rows = samples.slopes(args.warmup_s, args.duration_s)
     print(f"soak: {args.robots} robots, {args.duration_s:g} s (slopes after {args.warmup_s:g} s "
           f"of warm-up), formation run exit {result.returncode}")
     print(f"{'process':<14} {'RSS MB from':>11} {'to':>7} {'slope MB/min':>13} {'samples':>8}")

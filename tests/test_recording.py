@@ -212,3 +212,23 @@ def test_a_writer_abandoned_on_a_full_disk_leaves_its_flushed_chunks_readable(
     assert reader.truncated
     assert seqs == list(range(len(seqs)))
     assert written - 21 <= len(seqs) <= written  # at most the chunk being flushed is lost
+
+
+def test_a_log_of_many_chunks_has_every_chunk_in_its_summary_index(tmp_path: Path) -> None:
+    # The writer packs its chunk indexes instead of keeping them as objects (and spills
+    # them to a temporary file): the summary must read back the same as mcap's own.
+    path = tmp_path / "chunks.mcap"
+    with LogWriter(path) as w:
+        for seq in range(2000):
+            w.write(state_key("f", f"r{seq % 3}"), _state(seq, f"r{seq % 3}"), log_time_ns=seq)
+            if seq % 5 == 4:
+                w.flush()  # 400 chunks: more than the in-memory spool holds
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and len(summary.chunk_indexes) == 400
+        starts = [c.message_start_time for c in summary.chunk_indexes]
+        assert starts == list(range(0, 2000, 5))
+        assert all(len(c.message_index_offsets) == 3 for c in summary.chunk_indexes)
+        assert [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)] == list(
+            range(2000))

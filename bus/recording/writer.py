@@ -5,12 +5,16 @@ from __future__ import annotations
 
 import contextlib
 import json
+import tempfile
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, fields
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
 from typing import IO
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import ChunkIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
@@ -67,6 +71,46 @@ def default_log_path(fleet: str, kind: str = "") -> Path:
     return Path("logs") / f"{fleet}{'-' + kind if kind else ''}-{stamp}.mcap"
 
 
+_CHUNK_INDEX_SPOOL_BYTES = 32 * 1024
+"""Encoded chunk indexes kept in memory before they spill to a temporary file."""
+
+
+class _PackedChunkIndexes:
+    """The chunk indexes a writer keeps for its summary, as their encoded records (about
+    200 bytes a chunk) in a spool that spills to an unnamed temporary file past
+    ``_CHUNK_INDEX_SPOOL_BYTES``, instead of one ``ChunkIndex`` object and dict each
+    (about 1.5 KB): a recorder that flushes twice a second writes 120 chunks a minute for
+    as long as it runs, and held as objects they were its memory's steady growth.
+
+    It stands in for the list ``mcap.writer.Writer`` keeps them in, which it only appends
+    to and, in ``finish``, iterates to ``write`` each into the summary."""
+
+    def __init__(self) -> None:
+        self._spool = tempfile.SpooledTemporaryFile(  # noqa: SIM115 - closed in close()
+            max_size=_CHUNK_INDEX_SPOOL_BYTES)
+        self._count = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self._spool.write(builder.end())
+        self._count += 1
+
+    def close(self) -> None:
+        self._spool.close()
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self) -> Iterator[_PackedChunkIndexes]:
+        if self._count:
+            yield self  # one writer of every record at once, see ``write``
+
+    def write(self, builder: RecordBuilder) -> None:
+        self._spool.seek(0)
+        builder.write(self._spool.read())
+
+
 class LogWriter:
     """Writes a formation recording. Use as a context manager, or call ``close()``.
 
@@ -80,6 +124,10 @@ class LogWriter:
             open(output, "wb") if isinstance(output, str | Path) else output  # noqa: SIM115
         )
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        # mcap 1.6 keeps its chunk indexes in this private list (see _PackedChunkIndexes);
+        # tests/test_recording.py checks that the summary reads back the same.
+        self._chunk_indexes = _PackedChunkIndexes()
+        self._writer._Writer__chunk_indices = self._chunk_indexes  # type: ignore[attr-defined]
         self._writer.start(profile=PROFILE, library="formation")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -162,6 +210,7 @@ class LogWriter:
         if self._closed:
             return
         self._closed = True
+        self._chunk_indexes.close()
         if self._own:
             # The disk that refused the data refuses the rest of the buffer too.
             with contextlib.suppress(OSError, ValueError):
@@ -177,7 +226,10 @@ class LogWriter:
         if self._closed:
             return
         self._closed = True
-        self._writer.finish()
+        try:
+            self._writer.finish()
+        finally:
+            self._chunk_indexes.close()
         if self._own:
             self._stream.close()
 
