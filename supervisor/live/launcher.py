@@ -319,8 +319,9 @@ class _Fleet:
 
     def restart(self, child: _Child) -> None:
         """Start ``child``'s ``argv`` again; its output goes on in the same log file."""
-        child.log_file.write(f"--- restart {child.restarts + 1} ---\n".encode())
-        child.log_file.flush()
+        with contextlib.suppress(OSError, ValueError):  # a full disk must not stop a restart
+            child.log_file.write(f"--- restart {child.restarts + 1} ---\n".encode())
+            child.log_file.flush()
         child.process = self._popen(child.argv, child.log_file)
         child.restarts += 1
         child.reported = False
