@@ -120,9 +120,12 @@ def test_a_router_killed_and_restarted_ends_nothing_and_the_supervisor_goes_on(
                        after=killed, timeout_s=30.0)
         watch.wait_for(lambda s: s.robot_id == "f1" and s.reference is not None
                        and s.reference.l_m == pytest.approx(0.4), after=killed, timeout_s=30.0)
-        status = formation("command", "status", "--json", "--fleet", "rr", *connect,
-                           timeout_s=30)
-        assert status.returncode == 0, status.stderr
+        # Status works again: asked until answered, bounded (the supervisor's queryable
+        # reaches the new router a moment after its states do).
+        deadline = time.monotonic() + 20.0
+        while (status := formation("command", "status", "--json", "--fleet", "rr",
+                                   *connect, timeout_s=30)).returncode != 0:
+            assert time.monotonic() < deadline, status.stderr
         assert all(r["alive"] for r in json.loads(status.stdout)["robots"])
         assert supervisor.wait(timeout=60) == 0  # the run went to its end
         for robot in robots:

@@ -56,7 +56,7 @@ from bus.messages import (
     TickMessage,
     decode,
 )
-from bus.session import ShutdownFlag, client_config, open_session
+from bus.session import DEFAULT_LEASE_MS, ShutdownFlag, client_config, open_session
 from robots.fleet import build_fleet
 from robots.scenario import Scenario, tick_count
 from supervisor.live.validation import (
@@ -90,6 +90,12 @@ LOCKSTEP_WINDOW_TICKS = 16
 """Most lockstep ticks in flight at once (see ``Supervisor.lockstep_window``)."""
 _STATE_RING_CAPACITY = 8192
 """Real time: states the supervisor keeps between two turns of its loop (oldest go first)."""
+_GONE_GRACE_S = 0.2
+"""A token that went is gone once this passed with the router still there (zenoh may drop
+every token a moment before its session reports the router lost)."""
+_RECONNECT_GRACE_S = DEFAULT_LEASE_MS / 1000
+"""After the router came back, how long a member that has not reconnected yet is still
+counted alive (clients reconnect by themselves within about 0.3 s)."""
 _LIVELINESS_QUERY_TIMEOUT_S = 2.0
 """How long asking the router who is alive may take after a reconnection (it answers in
 about a millisecond; the bound is for a router that goes again meanwhile)."""
@@ -150,6 +156,9 @@ class _Knowledge:
     """Messages that reached the supervisor and did not validate."""
     answered: dict[int, int] = field(default_factory=dict)
     """Lockstep: how many robots have published their state of each tick."""
+    leaving: dict[tuple[str, str], float] = field(default_factory=dict)
+    """(role, name) of each member whose token went, with the instant (monotonic) after
+    which it is gone unless its token came back (``Supervisor.confirm_departures``)."""
     linked: bool = True
     """Whether the supervisor's own session has its router (False from the moment zenoh
     reports the link gone until liveliness has been asked afresh after it came back)."""
@@ -238,16 +247,38 @@ class Supervisor:
                 if role == "robot" and info.name in self.known.latest and info.name not in members:
                     log.info("%s %s is back", role, info.name)
                 members.add(info.name)
-            elif not self._has_router():
-                # Zenoh drops every token when this session loses its router: that is
-                # our link gone, not theirs. Who is alive is asked afresh on reconnect.
-                if self.known.linked:
-                    self.known.linked = False
-                    log.warning("lost the router; nobody is declared gone until it is back")
+                self.known.leaving.pop((role, info.name), None)
             else:
-                members.discard(info.name)
-                log.warning("%s %s is gone", role, info.name)
+                # Zenoh drops every token when this session loses its router, sometimes a
+                # moment before the session says the router is gone: a token is only
+                # gone once its grace is over with the router still there.
+                self.known.leaving.setdefault((role, info.name),
+                                              time.monotonic() + _GONE_GRACE_S)
+                self._note_link()
             self.known.changed.notify_all()
+
+    def _note_link(self) -> None:
+        """Mark the link lost if the session has no router (lock held)."""
+        if self.known.linked and not self._has_router():
+            self.known.linked = False
+            log.warning("lost the router; nobody is declared gone until it is back")
+
+    def confirm_departures(self) -> None:
+        """Declare gone every member whose token went and did not come back within its
+        grace while the supervisor had its router."""
+        now = time.monotonic()
+        with self.known.changed:
+            self._note_link()
+            if not self.known.linked:
+                return
+            for (role, name), deadline in list(self.known.leaving.items()):
+                if now < deadline:
+                    continue
+                del self.known.leaving[(role, name)]
+                if name in self.known.alive.get(role, set()):
+                    self.known.alive[role].discard(name)
+                    log.warning("%s %s is gone", role, name)
+                    self.known.changed.notify_all()
 
     def check_link(self) -> bool:
         """Whether the supervisor has its router; after the link came back, ask liveliness
@@ -268,14 +299,21 @@ class Supervisor:
         if not self._has_router():
             return False  # lost again while asking: the answer may be partial
         with self.known.changed:
-            for role in set(self.known.alive) | set(alive):
-                for name in self.known.alive.get(role, set()) - alive.get(role, set()):
-                    log.warning("%s %s is gone (while the router was away)", role, name)
-            self.known.alive = alive
+            # Whoever did not answer yet may still be reconnecting (each client does so
+            # by itself, at its own pace): they have a lease's time to come back.
+            self.known.leaving.clear()
+            back_by = time.monotonic() + _RECONNECT_GRACE_S
+            for role, members in self.known.alive.items():
+                for name in members - alive.get(role, set()):
+                    self.known.leaving[(role, name)] = back_by
+                members.update(alive.get(role, set()))
+            for role, names in alive.items():
+                self.known.alive.setdefault(role, set()).update(names)
             self.known.linked = True
             self.known.changed.notify_all()
         robots = alive.get("robot", set())
-        log.info("router back: %d of %d robots alive", len(robots), len(self.robot_ids))
+        log.info("router back: %d of %d robots answered at once", len(robots),
+                 len(self.robot_ids))
         return True
 
     def _on_state(self, sample: zenoh.Sample) -> None:
@@ -455,6 +493,7 @@ class Supervisor:
                 if self.shutdown.requested:
                     break
                 self.known.changed.wait(0.05)
+                self.confirm_departures()
         return missing
 
     def _send_due_commands(self, t_s: float) -> None:
@@ -502,6 +541,7 @@ class Supervisor:
         self._pull_states()
         while not self.shutdown.requested:
             self._drain_states()
+            self.confirm_departures()
             if not self.check_link():
                 # Without a router nothing sent would arrive and nobody can be judged
                 # gone; the run's deadline moves on by the time spent so.
@@ -557,6 +597,7 @@ class Supervisor:
                                       ", ".join(late))
                             return 1
                         self.known.changed.wait(0.05)
+                        self.confirm_departures()
                     self.known.answered.pop(done, None)
             if k > self.ticks:
                 continue
