@@ -3,12 +3,18 @@ schemas generated from the pydantic models, zstd chunks, the scenario as metadat
 
 from __future__ import annotations
 
+import contextlib
 import json
+import tempfile
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, fields
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
 from typing import IO
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import ChunkIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
@@ -17,8 +23,8 @@ from bus.messages import schema_name
 from robots.scenario import Scenario
 
 __all__ = [
-    "INVALID_METADATA_KEY", "PROFILE", "RAW_ENCODING", "SCENARIO_METADATA", "LogWriter",
-    "default_log_path"]
+    "INVALID_METADATA_KEY", "PROFILE", "RAW_ENCODING", "RECORDER_METADATA", "SCENARIO_METADATA",
+    "LogWriter", "RecorderCounts", "default_log_path"]
 
 PROFILE = "formation"
 """The MCAP profile of every formation recording."""
@@ -28,12 +34,81 @@ INVALID_METADATA_KEY = "formation.invalid"
 """Channel metadata key marking bytes kept raw because they were not a valid message."""
 RAW_ENCODING = "application/octet-stream"
 """Message encoding of the channels of such raw bytes (they have no schema)."""
+RECORDER_METADATA = "formation.recorder"
+"""Name of the metadata record, written as the recorder finishes its file, that counts
+what it received, wrote and dropped (``RecorderCounts``)."""
+
+
+@dataclass(frozen=True)
+class RecorderCounts:
+    """What a recorder did with what reached it: messages received, written (``invalid``
+    of them kept raw) and dropped because its queue was full, with their bytes."""
+
+    received: int
+    written: int
+    invalid: int
+    dropped: int
+    dropped_bytes: int
+
+    def as_metadata(self) -> dict[str, str]:
+        return {k: str(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_metadata(cls, meta: dict[str, str]) -> RecorderCounts:
+        """The counts of a metadata record (a missing or bad count reads as 0)."""
+        def count(name: str) -> int:
+            try:
+                return max(0, int(meta.get(name, "0")))
+            except ValueError:
+                return 0
+
+        return cls(**{f.name: count(f.name) for f in fields(cls)})
 
 
 def default_log_path(fleet: str, kind: str = "") -> Path:
     """``logs/<fleet>[-kind]-<UTC timestamp>.mcap`` under the current directory."""
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     return Path("logs") / f"{fleet}{'-' + kind if kind else ''}-{stamp}.mcap"
+
+
+_CHUNK_INDEX_SPOOL_BYTES = 32 * 1024
+"""Encoded chunk indexes kept in memory before they spill to a temporary file."""
+
+
+class _PackedChunkIndexes:
+    """The chunk indexes a writer keeps for its summary, as their encoded records (about
+    200 bytes a chunk) in a spool that spills to an unnamed temporary file past
+    ``_CHUNK_INDEX_SPOOL_BYTES``, instead of one ``ChunkIndex`` object and dict each
+    (about 1.5 KB): a recorder that flushes twice a second writes 120 chunks a minute for
+    as long as it runs, and held as objects they were its memory's steady growth.
+
+    It stands in for the list ``mcap.writer.Writer`` keeps them in, which it only appends
+    to and, in ``finish``, iterates to ``write`` each into the summary."""
+
+    def __init__(self) -> None:
+        self._spool = tempfile.SpooledTemporaryFile(  # noqa: SIM115 - closed in close()
+            max_size=_CHUNK_INDEX_SPOOL_BYTES)
+        self._count = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self._spool.write(builder.end())
+        self._count += 1
+
+    def close(self) -> None:
+        self._spool.close()
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self) -> Iterator[_PackedChunkIndexes]:
+        if self._count:
+            yield self  # one writer of every record at once, see ``write``
+
+    def write(self, builder: RecordBuilder) -> None:
+        self._spool.seek(0)
+        builder.write(self._spool.read())
 
 
 class LogWriter:
@@ -49,6 +124,10 @@ class LogWriter:
             open(output, "wb") if isinstance(output, str | Path) else output  # noqa: SIM115
         )
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        # mcap 1.6 keeps its chunk indexes in this private list (see _PackedChunkIndexes);
+        # tests/test_recording.py checks that the summary reads back the same.
+        self._chunk_indexes = _PackedChunkIndexes()
+        self._writer._Writer__chunk_indices = self._chunk_indexes  # type: ignore[attr-defined]
         self._writer.start(profile=PROFILE, library="formation")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -120,6 +199,23 @@ class LogWriter:
             SCENARIO_METADATA, {"fleet": fleet, "scenario": scenario.model_dump_json()}
         )
 
+    def add_recorder_counts(self, counts: RecorderCounts) -> None:
+        """Store the recorder's counts as a metadata record (indexed in the summary)."""
+        self._writer.add_metadata(RECORDER_METADATA, counts.as_metadata())
+
+    def abandon(self) -> None:
+        """Close the output without writing the summary, after a write error: the file
+        keeps its complete chunks and reads as truncated (``formation repair`` makes it
+        whole); idempotent, and never raises."""
+        if self._closed:
+            return
+        self._closed = True
+        self._chunk_indexes.close()
+        if self._own:
+            # The disk that refused the data refuses the rest of the buffer too.
+            with contextlib.suppress(OSError, ValueError):
+                self._stream.close()
+
     def flush(self) -> None:
         """Close the open chunk and push it to disk: everything so far survives a crash."""
         self._writer.flush()
@@ -130,7 +226,10 @@ class LogWriter:
         if self._closed:
             return
         self._closed = True
-        self._writer.finish()
+        try:
+            self._writer.finish()
+        finally:
+            self._chunk_indexes.close()
         if self._own:
             self._stream.close()
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from bus.messages import (
 from bus.session import ShutdownFlag
 from robots.decision import Pose, decide
 from robots.fleet import RobotSpec, build_fleet, initial_reference, tick_phases
+from robots.node.clock import RobotClock
 from robots.node.feeds import LeaderFeeds
 from robots.node.inbox import Inbox
 from robots.plant import step_pose
@@ -40,12 +40,14 @@ from robots.reference import ReferenceChange, ReferenceSchedule
 from robots.rules import reference_after_switch
 from robots.scenario import Scenario
 
-__all__ = ["WAIT_SLICE_S", "RobotNode"]
+__all__ = ["STATE_PRIORITY", "WAIT_SLICE_S", "RobotNode"]
 
 log = logging.getLogger("formation.robot")
 
 WAIT_SLICE_S = 0.05
 """Longest uninterrupted wait, so a shutdown request is seen within this time."""
+STATE_PRIORITY = zenoh.Priority.INTERACTIVE_HIGH
+"""Zenoh priority of a robot's states: above the default, below real time."""
 _START_QUERY_TIMEOUT_S = 0.2
 _RESUME_TIMEOUT_S = 2.0
 
@@ -84,9 +86,12 @@ class RobotNode:
         self.fleet = fleet
         self.shutdown = shutdown
         net = scenario.network
+        self.clock = RobotClock(robot_id)
+        """This robot's wall clock (offset only in tests, ``robots.node.clock``)."""
         self.inbox = Inbox(robot_id, scenario.effective_min_separation_m(),
                            LinkImpairment.seeded(net.delay_ms, net.jitter_ms, net.loss,
-                                                 net.seed, robot_id))
+                                                 net.seed, robot_id),
+                           round(scenario.effective_leader_timeout_s() * 1e9), self.clock)
         p = self.spec.initial_pose
         self.pose: Pose = (float(p[0]), float(p[1]), float(p[2]))
         self.twist = (0.0, 0.0)
@@ -132,8 +137,12 @@ class RobotNode:
         # short wait) and the recording shows the gap.
         congestion = (zenoh.CongestionControl.BLOCK if lockstep
                       else zenoh.CongestionControl.DROP)
+        # Above zenoh's default priority (DATA): the router queues each priority apart,
+        # so a flood put at the default on this key (a stranger without --secure) waits
+        # behind the fleet's own states instead of pushing them out.
         with self.session.declare_publisher(state_key(self.fleet, self.spec.robot_id),
-                                            congestion_control=congestion) as publisher:
+                                            congestion_control=congestion,
+                                            priority=STATE_PRIORITY) as publisher:
             self._publisher = publisher
             try:
                 yield
@@ -259,7 +268,7 @@ class RobotNode:
             raise RuntimeError("RobotNode.publish outside RobotNode.publishing")
         # Serialise first and stamp last, so the stamp is the instant the message leaves.
         data = state.model_dump_json().encode()
-        self._publisher.put(stamp_encoded_state(data, time.time_ns()))
+        self._publisher.put(stamp_encoded_state(data, self.clock.now_ns()))
         if state.mode != self._mode:
             log.info("%s at sim time %.2f s (seq %d): mode %s", "first tick" if self._mode is None
                      else "mode change", t_s, self.seq, state.mode)

@@ -4,6 +4,12 @@ clock in lockstep mode.
 It follows every process through liveliness, publishes the scenario so that the
 recording describes itself, picks the common start instant, and sends each scheduled
 formation change ``COMMAND_LEAD_S`` ahead of its start so every follower has it in time.
+
+It tells the loss of its own link to the router from the loss of a robot: zenoh reports
+every token gone when its own link drops (PLATFORM-NOTES), so while it has no router it
+declares nobody gone and sends nothing, and once it has one again it asks liveliness
+afresh and goes on; scheduled changes that fell in the gap go out then, late, and the
+robots apply them from their next tick.
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ from bus.messages import (
     TickMessage,
     decode,
 )
-from bus.session import ShutdownFlag, client_config, open_session
+from bus.session import DEFAULT_LEASE_MS, ShutdownFlag, client_config, open_session
 from robots.fleet import build_fleet
 from robots.reference import ReferenceChange, ReferenceSchedule
 from robots.scenario import Scenario, tick_count
@@ -85,6 +91,15 @@ LOCKSTEP_WINDOW_TICKS = 16
 """Most lockstep ticks in flight at once (see ``Supervisor.lockstep_window``)."""
 _STATE_RING_CAPACITY = 8192
 """Real time: states the supervisor keeps between two turns of its loop (oldest go first)."""
+_GONE_GRACE_S = 0.2
+"""A token that went is gone once this passed with the router still there (zenoh may drop
+every token a moment before its session reports the router lost)."""
+_RECONNECT_GRACE_S = DEFAULT_LEASE_MS / 1000
+"""After the router came back, how long a member that has not reconnected yet is still
+counted alive (clients reconnect by themselves within about 0.3 s)."""
+_LIVELINESS_QUERY_TIMEOUT_S = 2.0
+"""How long asking the router who is alive may take after a reconnection (it answers in
+about a millisecond; the bound is for a router that goes again meanwhile)."""
 
 
 def requested_change(request: SetRequest | ShapeRequest) -> FollowerChange | ShapeChange:
@@ -142,6 +157,12 @@ class _Knowledge:
     """Messages that reached the supervisor and did not validate."""
     answered: dict[int, int] = field(default_factory=dict)
     """Lockstep: how many robots have published their state of each tick."""
+    leaving: dict[tuple[str, str], float] = field(default_factory=dict)
+    """(role, name) of each member whose token went, with the instant (monotonic) after
+    which it is gone unless its token came back (``Supervisor.confirm_departures``)."""
+    linked: bool = True
+    """Whether the supervisor's own session has its router (False from the moment zenoh
+    reports the link gone until liveliness has been asked afresh after it came back)."""
     changed: threading.Condition = field(default_factory=threading.Condition)
 
 
@@ -213,6 +234,9 @@ class Supervisor:
 
     # -- callbacks -----------------------------------------------------------------------------
 
+    def _has_router(self) -> bool:
+        return bool(self.session.info.routers_zid())
+
     def _on_alive(self, sample: zenoh.Sample) -> None:
         info = parse_key(str(sample.key_expr))
         role = _alive_role(str(sample.key_expr))
@@ -224,10 +248,74 @@ class Supervisor:
                 if role == "robot" and info.name in self.known.latest and info.name not in members:
                     log.info("%s %s is back", role, info.name)
                 members.add(info.name)
+                self.known.leaving.pop((role, info.name), None)
             else:
-                members.discard(info.name)
-                log.warning("%s %s is gone", role, info.name)
+                # Zenoh drops every token when this session loses its router, sometimes a
+                # moment before the session says the router is gone: a token is only
+                # gone once its grace is over with the router still there.
+                self.known.leaving.setdefault((role, info.name),
+                                              time.monotonic() + _GONE_GRACE_S)
+                self._note_link()
             self.known.changed.notify_all()
+
+    def _note_link(self) -> None:
+        """Mark the link lost if the session has no router (lock held)."""
+        if self.known.linked and not self._has_router():
+            self.known.linked = False
+            log.warning("lost the router; nobody is declared gone until it is back")
+
+    def confirm_departures(self) -> None:
+        """Declare gone every member whose token went and did not come back within its
+        grace while the supervisor had its router."""
+        now = time.monotonic()
+        with self.known.changed:
+            self._note_link()
+            if not self.known.linked:
+                return
+            for (role, name), deadline in list(self.known.leaving.items()):
+                if now < deadline:
+                    continue
+                del self.known.leaving[(role, name)]
+                if name in self.known.alive.get(role, set()):
+                    self.known.alive[role].discard(name)
+                    log.warning("%s %s is gone", role, name)
+                    self.known.changed.notify_all()
+
+    def check_link(self) -> bool:
+        """Whether the supervisor has its router; after the link came back, ask liveliness
+        afresh first (tokens that went while it was away sent no word of it)."""
+        if self.known.linked:
+            return True
+        if not self._has_router():
+            return False
+        alive: dict[str, set[str]] = {}
+        for reply in self.session.liveliness().get(alive_pattern(self.fleet),
+                                                   timeout=_LIVELINESS_QUERY_TIMEOUT_S):
+            if reply.ok is None:
+                continue
+            info = parse_key(str(reply.ok.key_expr))
+            role = _alive_role(str(reply.ok.key_expr))
+            if info is not None and info.name is not None and role is not None:
+                alive.setdefault(role, set()).add(info.name)
+        if not self._has_router():
+            return False  # lost again while asking: the answer may be partial
+        with self.known.changed:
+            # Whoever did not answer yet may still be reconnecting (each client does so
+            # by itself, at its own pace): they have a lease's time to come back.
+            self.known.leaving.clear()
+            back_by = time.monotonic() + _RECONNECT_GRACE_S
+            for role, members in self.known.alive.items():
+                for name in members - alive.get(role, set()):
+                    self.known.leaving[(role, name)] = back_by
+                members.update(alive.get(role, set()))
+            for role, names in alive.items():
+                self.known.alive.setdefault(role, set()).update(names)
+            self.known.linked = True
+            self.known.changed.notify_all()
+        robots = alive.get("robot", set())
+        log.info("router back: %d of %d robots answered at once", len(robots),
+                 len(self.robot_ids))
+        return True
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -411,6 +499,7 @@ class Supervisor:
                 if self.shutdown.requested:
                     break
                 self.known.changed.wait(0.05)
+                self.confirm_departures()
         return missing
 
     def _send_due_commands(self, t_s: float) -> None:
@@ -458,6 +547,15 @@ class Supervisor:
         self._pull_states()
         while not self.shutdown.requested:
             self._drain_states()
+            self.confirm_departures()
+            if not self.check_link():
+                # Without a router nothing sent would arrive and nobody can be judged
+                # gone; the run's deadline moves on by the time spent so.
+                away_from = time.monotonic()
+                while not self.shutdown.wait(0.01) and not self.check_link():
+                    pass
+                deadline += time.monotonic() - away_from
+                continue
             t_s = (time.time_ns() - self.start_message.start_ns) / 1e9
             self._send_due_commands(t_s)
             with self.known.changed:
@@ -505,6 +603,7 @@ class Supervisor:
                                       ", ".join(late))
                             return 1
                         self.known.changed.wait(0.05)
+                        self.confirm_departures()
                     self.known.answered.pop(done, None)
             if k > self.ticks:
                 continue

@@ -13,7 +13,7 @@ from bus.recording.integrity import read_outcome
 from supervisor.offline.analysis import analyze_series
 from supervisor.offline.log_series import load_series
 from supervisor.offline.progress import Progress
-from supervisor.offline.report import print_follower_table, print_network_tables
+from supervisor.offline.report import print_follower_table, print_network_tables, print_warnings
 
 __all__ = ["run_analyze"]
 
@@ -39,6 +39,7 @@ def run_analyze(
           file=out)
     print_follower_table(report.followers, out)
     print_network_tables(report.topics, report.followers, out, network=report.network)
+    print_warnings(report, sys.stderr)
     if against_ideal and log.scenario is None:
         print("warning: no scenario stored in the log; cannot compare with the ideal run",
               file=sys.stderr)
