@@ -8,6 +8,7 @@ and gossip are off, so fleets on different ports never find each other.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import signal
@@ -24,15 +25,19 @@ import zenoh
 from robots.errors import FormationError
 
 __all__ = [
+    "ACCEPT_PENDING",
+    "ACCEPT_TIMEOUT_MS",
     "DEFAULT_ENDPOINT",
     "DEFAULT_LEASE_MS",
     "SessionError",
     "ShutdownBeforeOpenError",
     "ShutdownFlag",
     "client_config",
+    "insecure_endpoint_reason",
     "open_session",
     "router_config",
     "settle",
+    "tls_settings",
 ]
 
 log = logging.getLogger("formation.session")
@@ -43,6 +48,18 @@ WAITING_NOTICE_S = 1.0
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_LEASE_MS = 3000
 """Transport lease: a hung process is declared gone after this (zenoh's default is 10 s)."""
+
+ACCEPT_PENDING = 512
+"""Connections the router keeps in their handshake at once (zenoh's default is 100): past
+it a new connection is closed at once, so 100 silent sockets locked every new client out
+until they timed out; 300 silent sockets now leave room (tests/test_half_open.py)."""
+ACCEPT_TIMEOUT_MS = 3000
+"""How long a connection may take over its handshake before the router closes it (zenoh's
+default is 10 s): a handshake on loopback takes milliseconds, a silent socket holds its
+place no longer than this."""
+
+_TLS_PROTOCOLS = frozenset({"tls", "quic"})
+_LOCAL_PROTOCOLS = frozenset({"unixsock-stream", "unixpipe", "vsock"})
 
 
 class SessionError(FormationError, RuntimeError):
@@ -77,7 +94,40 @@ def router_config(
     config = _base("router", lease_ms, extra_config)
     config.insert_json5("listen/endpoints", json.dumps([listen]))
     config.insert_json5("timestamping/enabled", json.dumps(True))
+    config.insert_json5("transport/unicast/accept_pending", json.dumps(ACCEPT_PENDING))
+    config.insert_json5("transport/unicast/accept_timeout", json.dumps(ACCEPT_TIMEOUT_MS))
     return config
+
+
+def tls_settings(config_file: Path) -> dict[str, Any]:
+    """The TLS settings (``transport.link.tls``, the ones given) of a zenoh config file."""
+    try:
+        config = zenoh.Config.from_file(str(config_file))
+    except zenoh.ZError as exc:
+        raise SessionError(f"{config_file}: not a valid zenoh config: {exc}") from None
+    given = json.loads(config.get_json("transport/link/tls"))
+    return {k: v for k, v in given.items() if v is not None}
+
+
+def insecure_endpoint_reason(endpoint: str, *, tls: bool) -> str | None:
+    """Why passwords must not be sent through ``endpoint`` (they cross a link without TLS
+    in clear), or None: a TLS endpoint with ``tls`` settings, a loopback address, or a
+    link that stays on this machine."""
+    proto, _, address = endpoint.partition("/")
+    if proto in _TLS_PROTOCOLS:
+        return None if tls else f"{endpoint} is a TLS endpoint but no TLS settings were given"
+    if proto in _LOCAL_PROTOCOLS:
+        return None
+    host = address.split("#")[0].rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return None
+    try:
+        if ipaddress.ip_address(host).is_loopback:
+            return None
+    except ValueError:
+        pass
+    return (f"{endpoint} is not a loopback address and not TLS: the fleet's passwords "
+            "would cross the network in clear")
 
 
 def client_config(

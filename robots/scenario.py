@@ -7,6 +7,7 @@ Section 4 setup, so ``Scenario()`` is the built-in paper scenario.
 from __future__ import annotations
 
 import math
+import re
 import reprlib
 import tomllib
 from collections.abc import Mapping
@@ -19,6 +20,10 @@ from robots.errors import ScenarioError
 from robots.ids import ID_PATTERN
 
 __all__ = [
+    "DEFAULT_MAX_ROBOTS",
+    "MAX_COMMANDS",
+    "MAX_NESTING",
+    "MAX_SCENARIO_BYTES",
     "CircleTrajectory",
     "CommandConfig",
     "FigureEightTrajectory",
@@ -39,6 +44,19 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 RobotId = Annotated[str, Field(pattern=ID_PATTERN)]
+
+MAX_SCENARIO_BYTES = 1024 * 1024
+"""Largest scenario file read (a 128-robot fleet with a command a second for an hour is
+about 200 KB)."""
+DEFAULT_MAX_ROBOTS = 128
+"""Most robots ``formation run`` starts a process for unless told more (``--max-robots``):
+each is an OS process of about 25 MB; 10,000 took 4.9 GB in 20 s."""
+MAX_COMMANDS = 10_000
+"""Most scheduled commands a scenario may hold (one every 0.36 s for an hour)."""
+MAX_NESTING = 64
+"""Deepest a scenario's keys and values may nest (a dotted key's parts, tables, arrays):
+a scenario needs 4; ``tomllib`` takes time and memory quadratic in a dotted key's
+length (a key 30,000 parts long: 17 s, 3.5 GB), so it is checked before parsing."""
 
 
 class _Strict(BaseModel):
@@ -305,8 +323,44 @@ def _one_line(text: str) -> str:
     return text.replace("\r", "\\r").replace("\n", "\\n")
 
 
-def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
-    """Validate a decoded scenario mapping; raises ``ScenarioError`` naming the field."""
+def _depth(value: Any) -> int:
+    """How deep ``value`` nests (a scalar is 0), without recursion."""
+    deepest = 0
+    stack: list[tuple[Any, int]] = [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        children = (item.values() if isinstance(item, Mapping)
+                    else item if isinstance(item, list | tuple) else None)
+        if children is None:
+            continue
+        deepest = max(deepest, depth + 1)
+        if deepest > MAX_NESTING:
+            break
+        stack.extend((child, depth + 1) for child in children)
+    return deepest
+
+
+def _check_counts(data: Mapping[str, Any], source: str, max_robots: int | None) -> None:
+    if _depth(data) > MAX_NESTING:
+        raise ScenarioError(source, "", f"nested more than {MAX_NESTING} levels deep")
+    if not isinstance(data, Mapping):
+        return  # model validation says what was expected
+    robots = data.get("robots")
+    if max_robots is not None and isinstance(robots, list) and len(robots) > max_robots:
+        raise ScenarioError(source, "robots", f"{len(robots)} robots, more than the limit of "
+                            f"{max_robots} (raise it with --max-robots)")
+    commands = data.get("commands")
+    if isinstance(commands, list) and len(commands) > MAX_COMMANDS:
+        raise ScenarioError(source, "commands", f"{len(commands)} commands, more than the "
+                            f"limit of {MAX_COMMANDS}")
+
+
+def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>", *,
+                   max_robots: int | None = None) -> Scenario:
+    """Validate a decoded scenario mapping; raises ``ScenarioError`` naming the field, or
+    the limit it is beyond (``MAX_NESTING``, ``MAX_COMMANDS``, ``max_robots`` robots when
+    given)."""
+    _check_counts(data, source, max_robots)
     try:
         return Scenario.model_validate(data)
     except RecursionError:
@@ -319,21 +373,46 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
         raise ScenarioError(source, field, problem) from None
 
 
-def load_scenario(path: str | Path | None) -> Scenario:
-    """Read and validate a TOML scenario file; ``None`` gives the built-in paper scenario."""
+_KEY_PART = r"""(?:[A-Za-z0-9_-]++|"(?:[^"\\\n]|\\.)*+"|'[^'\n]*+')"""
+_DEEP_KEY = re.compile(rf"{_KEY_PART}(?:[ \t]*+\.[ \t]*+{_KEY_PART}){{{MAX_NESTING},}}")
+"""A dotted key of more than ``MAX_NESTING`` parts (possessive, so it never backtracks)."""
+
+
+def _read_text(path: Path, source: str) -> str:
+    try:
+        with path.open("rb") as f:
+            raw = f.read(MAX_SCENARIO_BYTES + 1)
+    except FileNotFoundError:
+        raise ScenarioError(source, "", "no such file") from None
+    except OSError as exc:
+        raise ScenarioError(source, "", f"cannot read: {exc}") from None
+    if len(raw) > MAX_SCENARIO_BYTES:
+        raise ScenarioError(source, "", f"larger than the limit of {MAX_SCENARIO_BYTES} bytes "
+                            "for a scenario file")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(source, "", f"cannot read: {exc}") from None
+
+
+def load_scenario(path: str | Path | None, *, max_robots: int | None = None) -> Scenario:
+    """Read and validate a TOML scenario file; ``None`` gives the built-in paper scenario.
+
+    Beyond a limit (``MAX_SCENARIO_BYTES``, ``MAX_NESTING``, ``MAX_COMMANDS``, and
+    ``max_robots`` robots when given) it raises ``ScenarioError`` naming the limit.
+    """
     if path is None:
         return Scenario()
     source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(source, "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(source, "", f"cannot read: {exc}") from None
+    text = _read_text(Path(path), source)
+    if (deep := _DEEP_KEY.search(text)) is not None:
+        line = text.count("\n", 0, deep.start()) + 1
+        raise ScenarioError(source, "", f"line {line}: a dotted key of more than "
+                            f"{MAX_NESTING} parts, beyond the nesting limit")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(source, "", _one_line(f"invalid TOML: {exc}")) from None
     except RecursionError:
         raise ScenarioError(source, "", "invalid TOML: nested too deeply") from None
-    return parse_scenario(data, source)
+    return parse_scenario(data, source, max_robots=max_robots)

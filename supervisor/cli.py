@@ -16,6 +16,7 @@ from pathlib import Path
 
 from bus.session import DEFAULT_ENDPOINT, ShutdownBeforeOpenError
 from robots.errors import FormationError, ScenarioError
+from robots.scenario import DEFAULT_MAX_ROBOTS
 from supervisor.live.policy import EXIT_INTERRUPTED, EXIT_OK
 from supervisor.live.shapes import SHAPES
 
@@ -111,7 +112,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_fleet(LaunchOptions(
         scenario_path=args.scenario, duration_s=args.duration_s, recording_path=args.record,
         lockstep=args.lockstep, listen=args.listen, zenoh_config=args.zenoh_config,
-        quiet=args.quiet, secure=args.secure,
+        quiet=args.quiet, secure=args.secure, max_robots=args.max_robots,
     ))
 
 
@@ -136,6 +137,16 @@ def _positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not value > 0.0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {text!r}")
     return value
 
 
@@ -201,6 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.add_argument("--secure", action="store_true",
                    help="the router admits only this run's processes, each to its own keys")
+    p.add_argument("--max-robots", type=_positive_int, default=DEFAULT_MAX_ROBOTS, metavar="N",
+                   help=f"start at most N robot processes (default {DEFAULT_MAX_ROBOTS})")
     network(p, connect=False)
     p.set_defaults(func=_cmd_run)
 

@@ -68,8 +68,12 @@ def test_a_stranger_cannot_command_the_fleet_nor_spoof_a_robot_while_it_runs_und
         while not _started(endpoint, operator):
             assert time.monotonic() < deadline, "the secure fleet never started"
             time.sleep(0.2)  # polling a bounded wait on the operator's view
-        stranger_config = client_config(endpoint)
+        # The stranger passes the router's authentication (it holds the operator's
+        # password), but with an id of its own it matches no access-control subject.
+        operator_auth = json.loads(operator.read_text())["transport"]["auth"]
+        stranger_config = client_config(endpoint, wait_for_router=False)
         stranger_config.insert_json5("id", json.dumps("bad0bad0bad0bad0bad0bad0bad0bad0"))
+        stranger_config.insert_json5("transport/auth", json.dumps(operator_auth))
         received: list[bytes] = []
         with zenoh.open(stranger_config) as stranger:
             sub = stranger.declare_subscriber("formation/guarded/**",

@@ -25,7 +25,7 @@ from typing import IO, TextIO
 
 import zenoh
 
-from bus.access import FleetIdentities, write_secure_configs
+from bus.access import FleetIdentities, SecureFolder, write_secure_configs
 from bus.keys import alive_pattern, status_key
 from bus.messages import FleetStatus, MessageError, decode
 from bus.recording import default_log_path
@@ -34,10 +34,12 @@ from bus.session import (
     ShutdownBeforeOpenError,
     ShutdownFlag,
     client_config,
+    insecure_endpoint_reason,
     open_session,
+    tls_settings,
 )
 from robots.errors import FormationError
-from robots.scenario import Scenario, load_scenario, tick_count
+from robots.scenario import DEFAULT_MAX_ROBOTS, Scenario, load_scenario, tick_count
 from supervisor.live.policy import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -84,6 +86,7 @@ class LaunchOptions:
     zenoh_config: Path | None = None
     quiet: bool = False
     secure: bool = False
+    max_robots: int = DEFAULT_MAX_ROBOTS
     out: TextIO = field(default_factory=lambda: sys.stdout)
 
 
@@ -91,12 +94,14 @@ class LaunchOptions:
 class _Run:
     """What one run was resolved to from its options: scenario, duration, recording, and
     the zenoh config file of each process (by process name: ``router``, ``recorder``,
-    ``supervisor``, ``launcher``, ``operator``, ``robot-<id>``; none without ``--secure``)."""
+    ``supervisor``, ``launcher``, ``operator``, ``robot-<id>``; none without ``--secure``)
+    in the folder that holds them."""
 
     scenario: Scenario
     duration_s: float
     recording_path: Path
     secure_configs: dict[str, Path]
+    secure_folder: SecureFolder | None = None
 
     def zenoh_config(self, process_name: str, default: Path | None) -> Path | None:
         return self.secure_configs.get(process_name, default)
@@ -262,7 +267,8 @@ class _Fleet:
 
     def spawn(self, plan: _ChildPlan, zenoh_config: Path | None) -> _Child:
         path = self.recording_path
-        log_path = path.with_name(f"{path.stem}.{plan.name}.log")
+        # By process name (robot-<id>), so a robot called "router" has a log of its own.
+        log_path = path.with_name(f"{path.stem}.{plan.process_name}.log")
         log_file = self._log_files.enter_context(log_path.open("wb"))
         argv = [sys.executable, "-u", "-m", "supervisor.cli", *plan.args]
         if zenoh_config is not None:
@@ -347,21 +353,29 @@ def _child_plans(opts: LaunchOptions, scenario: Scenario, recording_path: Path
 
 def _resolve(opts: LaunchOptions) -> _Run:
     """The run ``opts`` ask for; writes the ``--secure`` config files, if asked."""
-    scenario = load_scenario(opts.scenario_path)
+    scenario = load_scenario(opts.scenario_path, max_robots=opts.max_robots)
+    secure = opts.secure or scenario.secure
+    # With --secure, --zenoh-config gives only the TLS settings every process shares.
+    tls = tls_settings(opts.zenoh_config) if secure and opts.zenoh_config is not None else {}
+    if secure and (why := insecure_endpoint_reason(opts.listen, tls=bool(tls))) is not None:
+        raise LaunchError(f"--secure: {why}; listen on 127.0.0.1, or use a tls/ endpoint "
+                          "with TLS settings in --zenoh-config")
     _check_listen(opts.listen)
     duration_s = opts.duration_s if opts.duration_s is not None else scenario.duration_s
     recording_path = (opts.recording_path if opts.recording_path is not None
                       else default_log_path(scenario.name))
     recording_path.parent.mkdir(parents=True, exist_ok=True)
-    configs: dict[str, Path] = {}
-    if opts.secure or scenario.secure:
-        if opts.zenoh_config is not None:
-            raise LaunchError("--secure and --zenoh-config together: put the ids and access "
-                              "control in your own config files instead (see README)")
-        ids = FleetIdentities.generate([r.id for r in scenario.robots])
-        configs = write_secure_configs(
-            recording_path.with_name(f"{recording_path.stem}.secure"), scenario.name, ids)
-    return _Run(scenario, duration_s, recording_path, configs)
+    if not secure:
+        return _Run(scenario, duration_s, recording_path, {})
+    ids = FleetIdentities.generate([r.id for r in scenario.robots])
+    folder = SecureFolder(recording_path.with_name(f"{recording_path.stem}.secure"))
+    try:
+        configs = write_secure_configs(folder, scenario.name, ids,
+                                       {"transport": {"link": {"tls": tls}}} if tls else None)
+    except BaseException:
+        folder.remove()
+        raise
+    return _Run(scenario, duration_s, recording_path, configs, folder)
 
 
 def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
@@ -498,8 +512,12 @@ def run_fleet(opts: LaunchOptions) -> int:
     """Launch, run and stop a whole fleet; returns the exit code of ``formation run``."""
     run = _resolve(opts)
     shutdown = ShutdownFlag()
-    with _Fleet(run.recording_path) as fleet:
-        outcome = _run_children(fleet, run, opts, shutdown)
+    try:
+        with _Fleet(run.recording_path) as fleet:
+            outcome = _run_children(fleet, run, opts, shutdown)
+    finally:
+        if run.secure_folder is not None:  # the run's credentials die with it
+            run.secure_folder.remove()
     if not outcome.summarise:
         return outcome.exit_code
     for c in fleet.by_role("recorder"):
