@@ -32,6 +32,7 @@ __all__ = [
     "alive_key",
     "alive_pattern",
     "command_key",
+    "concrete_key_problem",
     "fleet_pattern",
     "parse_key",
     "remap_fleet",
@@ -181,6 +182,23 @@ def parse_key(key: str) -> KeyInfo | None:
             return _named(fleet, "alive", name, role)
         case ["alive", "settle"]:
             return KeyInfo(fleet, "settle")
+    return None
+
+
+_WILDCARDS = ("*", "$*")
+
+
+def concrete_key_problem(key: str) -> str | None:
+    """Why ``key`` is not one concrete key to publish on (a wildcard such as ``*``, ``**``
+    or ``$*`` would reach every key it matches; an empty segment is no key at all), or
+    None when it is one."""
+    if not key:
+        return "an empty key"
+    for segment in key.split("/"):
+        if not segment:
+            return "an empty segment"
+        if any(w in segment for w in _WILDCARDS):
+            return f"a wildcard segment {segment!r}"
     return None
 
 

@@ -39,6 +39,8 @@ def run_replay(
               f"{len(messages)} complete messages", file=sys.stderr)
     plan = ReplayPlan.build(messages, rate=rate, topics=topics, start_offset_s=start_offset_s,
                             fleet=fleet)
+    for line in plan.warnings():
+        print(line, file=sys.stderr)
     if not plan.messages:
         print(f"{log_path}: no message matches; nothing to replay", file=sys.stderr)
         return 1

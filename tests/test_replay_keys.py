@@ -1,0 +1,137 @@
+"""Replay republishes only concrete keys: a recorded topic with a wildcard or an empty
+segment is skipped with a warning, and ``--fleet`` remaps only a fleet's own keys.
+
+The recordings are crafted in the test with the official ``mcap`` writer.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.writer import Writer
+
+from bus.keys import concrete_key_problem, state_key
+from bus.recording import LogReader
+from bus.recording.replay import MAX_SKIP_WARNINGS, ReplayPlan
+from bus.session import client_config
+from fleet_helpers import free_endpoint
+
+HOSTILE = ["formation/*/robot/*/command", "formation/**", "formation/a/robot/$*/command",
+           "formation/a/robot/r$*/command", "a//b", "formation/a/robot/r1/", "/formation/a"]
+"""Recorded topics that are no concrete key."""
+UNKNOWN = "formation/a/robot/r1/secret"
+"""A formation topic that is none of a fleet's keys: kept as it is, never remapped."""
+GOOD = [state_key("a", "r1"), "formation/a/scenario", "elsewhere/key"]
+
+
+def _craft(path: Path, topics: list[str], per_topic: int = 2) -> None:
+    """An MCAP file with ``per_topic`` raw JSON messages on each topic, in this order."""
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start()
+        t_ns = 1_000_000_000
+        for topic in topics:
+            channel = writer.register_channel(topic=topic, message_encoding="json", schema_id=0)
+            for i in range(per_topic):
+                writer.add_message(channel, log_time=t_ns, publish_time=t_ns,
+                                   data=f'{{"topic": "{topic}", "i": {i}}}'.encode(),
+                                   sequence=i)
+                t_ns += 1_000_000
+        writer.finish()
+
+
+@pytest.mark.parametrize("key", [*HOSTILE, ""])
+def test_a_wildcard_or_an_empty_segment_is_no_concrete_key(key: str) -> None:
+    assert concrete_key_problem(key) is not None
+
+
+@pytest.mark.parametrize("key", [*GOOD, UNKNOWN, "formation/a.b/robot/x-1/state"])
+def test_every_plain_key_is_concrete(key: str) -> None:
+    assert concrete_key_problem(key) is None
+
+
+def test_a_crafted_file_replays_only_its_concrete_keys_and_warns_of_each_other(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "crafted.mcap"
+    _craft(path, [*HOSTILE, UNKNOWN, *GOOD])
+    plan = ReplayPlan.build(LogReader(path).messages(), rate=0.0)
+    assert [m.topic for m in plan.messages] == [t for t in [UNKNOWN, *GOOD] for _ in range(2)]
+    assert set(plan.skipped) == set(HOSTILE)
+    assert all(n == 2 for _, n in plan.skipped.values())
+    warnings = plan.warnings()
+    assert len(warnings) == len(HOSTILE)
+    assert all(w.startswith("warning: skipped 2 messages on topic ") for w in warnings)
+    assert any("'formation/**'" in w and "wildcard" in w for w in warnings)
+    assert any("'a//b'" in w and "empty segment" in w for w in warnings)
+
+
+def test_with_fleet_only_a_fleets_own_keys_are_remapped(tmp_path: Path) -> None:
+    path = tmp_path / "crafted.mcap"
+    _craft(path, [*HOSTILE, UNKNOWN, *GOOD])
+    plan = ReplayPlan.build(LogReader(path).messages(), rate=0.0, fleet="b")
+    assert [plan.key_for(m.topic) for m in plan.messages] == [
+        k for k in [state_key("b", "r1"), "formation/b/scenario", "elsewhere/key"]
+        for _ in range(2)]
+    assert set(plan.skipped) == {*HOSTILE, UNKNOWN}
+    assert "not remapped onto fleet 'b'" in plan.skipped[UNKNOWN][0]
+
+
+def test_thousands_of_bad_topics_make_a_bounded_number_of_warning_lines(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "many.mcap"
+    _craft(path, [f"formation/f{i}/**" for i in range(2000)], per_topic=1)
+    plan = ReplayPlan.build(LogReader(path).messages(), rate=0.0)
+    assert plan.messages == []
+    warnings = plan.warnings()
+    assert len(warnings) == MAX_SKIP_WARNINGS + 1
+    assert warnings[-1] == (f"warning: skipped {2000 - MAX_SKIP_WARNINGS} messages on "
+                            f"{2000 - MAX_SKIP_WARNINGS} more topics that are no key to "
+                            "publish on")
+
+
+@pytest.mark.fleet
+def test_a_replayed_wildcard_topic_reaches_no_other_fleets_subscribers(tmp_path: Path) -> None:
+    path = tmp_path / "crafted.mcap"
+    _craft(path, [*HOSTILE, UNKNOWN, *GOOD])
+    endpoint = free_endpoint()
+    router = subprocess.Popen([sys.executable, "-m", "supervisor.cli", "router", "--listen",
+                               endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    heard: dict[str, list[str]] = {"other": [], "b": []}
+    lock = threading.Condition()
+
+    def listener(name: str) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            with lock:
+                heard[name].append(str(sample.key_expr))
+                lock.notify_all()
+        return on_sample
+
+    try:
+        with zenoh.open(client_config(endpoint)) as session:
+            other = session.declare_subscriber("formation/other/**", listener("other"))
+            target = session.declare_subscriber("formation/b/**", listener("b"))
+            result = subprocess.run(
+                [sys.executable, "-m", "supervisor.cli", "replay", str(path), "--rate", "0",
+                 "--fleet", "b", "--connect", endpoint],
+                capture_output=True, text=True, timeout=60)
+            assert result.returncode == 0, result.stdout + result.stderr
+            with lock:  # the replay sent the bad topics first: by now they would be here
+                assert lock.wait_for(lambda: len(heard["b"]) == 4, timeout=10.0), heard
+            other.undeclare()
+            target.undeclare()
+    finally:
+        router.terminate()
+        router.wait(timeout=10)
+    assert heard["other"] == []
+    assert heard["b"] == [state_key("b", "r1")] * 2 + ["formation/b/scenario"] * 2
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == len(HOSTILE) + 1, result.stderr
+    assert "sent 6 messages" in result.stdout  # the two concrete fleet keys and elsewhere/key
