@@ -13,11 +13,31 @@ import numpy as np
 from pydantic import BaseModel
 
 from bus.messages import FormationCommand
-from robots.scenario import CommandConfig, Scenario
+from robots.errors import FormationError
+from robots.scenario import CommandConfig, Scenario, tick_count
 from robots.simulation import Trace, simulate
 from supervisor.offline.series import LoadedLog
 
-__all__ = ["IdealComparison", "against_ideal", "ideal_scenario"]
+__all__ = ["MAX_IDEAL_BYTES", "IdealComparison", "IdealRunTooLargeError", "against_ideal",
+           "ideal_run_bytes", "ideal_scenario"]
+
+MAX_IDEAL_BYTES = 1 << 30
+"""Most memory the ideal run may take: a 2-robot run of 20 s at 50 Hz needs about 0.2 MB;
+a spoofed state at 1e6 s in a 10 kHz log asked for 74.5 GiB."""
+
+_TRACE_BYTES_PER_ROBOT = 14 * 8 + 1
+"""A ``robots.simulation.Trace`` per tick and robot: pose 3, twist 2, wheels 2,
+reference 4 and error 3 float64, and one bool."""
+
+
+class IdealRunTooLargeError(FormationError, MemoryError):
+    """An ideal run that would take more memory than ``MAX_IDEAL_BYTES``."""
+
+
+def ideal_run_bytes(duration_s: float, control_rate_hz: float, robots: int) -> int:
+    """Memory (bytes) of the trace of an ideal run of ``robots`` for ``duration_s``."""
+    ticks = tick_count(duration_s, control_rate_hz)
+    return (ticks + 1) * (robots * _TRACE_BYTES_PER_ROBOT + 8)
 
 
 class IdealComparison(BaseModel):
@@ -57,13 +77,23 @@ def ideal_scenario(
 
 
 def against_ideal(log: LoadedLog) -> tuple[dict[str, IdealComparison], Trace] | None:
-    """Per follower comparison with the ideal run; None if the log holds no scenario."""
+    """Per follower comparison with the ideal run; None if the log holds no scenario.
+    Raises ``IdealRunTooLargeError`` when the run would take more than
+    ``MAX_IDEAL_BYTES``, before it allocates anything."""
     if log.scenario is None or not log.robots:
         return None
     scenario, note = ideal_scenario(log.scenario, log.commands)
     end_s = max(float(s.sim_time_s.max()) for s in log.robots.values() if s.sim_time_s.size)
-    trace = simulate(scenario, duration_s=max(end_s, scenario.tick_s()))
+    duration_s = max(end_s, scenario.tick_s())
     rate = scenario.control_rate_hz
+    needed = ideal_run_bytes(duration_s, rate, len(scenario.robots))
+    if needed > MAX_IDEAL_BYTES:
+        raise IdealRunTooLargeError(
+            f"--against-ideal: the ideal run of {len(scenario.robots)} robots to the log's "
+            f"newest state at {duration_s:.6g} s, at {rate:g} Hz, would take "
+            f"{needed / 2**30:.1f} GiB, more than the bound of {MAX_IDEAL_BYTES / 2**30:g} "
+            "GiB; analyze without --against-ideal")
+    trace = simulate(scenario, duration_s=duration_s)
     out = {}
     for i, rid in enumerate(trace.robot_ids):
         series = log.robots.get(rid)
