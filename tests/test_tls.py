@@ -95,6 +95,24 @@ def test_a_fleet_runs_over_mutual_tls_and_records_every_state(pki: Path, tmp_pat
     assert states == {state_key("paper", "leader"): 101, state_key("paper", "follower"): 101}
 
 
+def test_a_secure_fleet_runs_over_mutual_tls_with_its_passwords_inside_it(
+    pki: Path, tmp_path: Path,
+) -> None:
+    """``--secure`` with ``--zenoh-config`` takes the file's TLS settings into every
+    process's config, so the passwords travel inside TLS."""
+    record = tmp_path / "tls-secure.mcap"
+    endpoint = free_endpoint("tls")
+    result = formation("run", "--duration-s", "2", "--listen", endpoint, "--secure",
+                       "--zenoh-config", str(pki / "fleet.json5"), "--record", str(record),
+                       "--quiet")
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "0 lost" in result.stdout
+    states = Counter(m.topic for m in LogReader(record).messages()
+                     if m.topic.endswith("/state"))
+    assert states == {state_key("paper", "leader"): 101, state_key("paper", "follower"): 101}
+    assert not (tmp_path / "tls-secure.secure").exists()  # the run's credentials went with it
+
+
 def test_clients_the_fleet_did_not_certify_or_that_distrust_the_router_are_refused(
     pki: Path,
 ) -> None:
