@@ -16,7 +16,6 @@ from pathlib import Path
 
 from bus.session import DEFAULT_ENDPOINT, ShutdownBeforeOpenError
 from robots.errors import FormationError, ScenarioError
-from robots.scenario import DEFAULT_MAX_ROBOTS
 from supervisor.live.policy import EXIT_INTERRUPTED, EXIT_OK
 from supervisor.live.shapes import SHAPES
 
@@ -112,7 +111,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_fleet(LaunchOptions(
         scenario_path=args.scenario, duration_s=args.duration_s, recording_path=args.record,
         lockstep=args.lockstep, listen=args.listen, zenoh_config=args.zenoh_config,
-        quiet=args.quiet, secure=args.secure, max_robots=args.max_robots,
+        quiet=args.quiet, secure=args.secure,
+        **({} if args.max_robots is None else {"max_robots": args.max_robots}),
     ))
 
 
@@ -212,8 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.add_argument("--secure", action="store_true",
                    help="the router admits only this run's processes, each to its own keys")
-    p.add_argument("--max-robots", type=_positive_int, default=DEFAULT_MAX_ROBOTS, metavar="N",
-                   help=f"start at most N robot processes (default {DEFAULT_MAX_ROBOTS})")
+    # The default is robots.scenario.DEFAULT_MAX_ROBOTS, not imported here: pydantic
+    # would add 0.2 s to every command's start.
+    p.add_argument("--max-robots", type=_positive_int, metavar="N",
+                   help="start at most N robot processes (default 128)")
     network(p, connect=False)
     p.set_defaults(func=_cmd_run)
 

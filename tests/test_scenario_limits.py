@@ -62,7 +62,10 @@ def test_run_refuses_too_many_robots_with_exit_2_and_the_limit_named(
     assert code == 2
     assert err == f"formation run: {path}: robots: 5 robots, more than the limit of 4 " \
                   "(raise it with --max-robots)\n"
-    assert build_parser().parse_args(["run"]).max_robots == DEFAULT_MAX_ROBOTS
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    assert f"robot processes (default {DEFAULT_MAX_ROBOTS})" in " ".join(
+        capsys.readouterr().out.split())
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "--max-robots", "0"])
 
