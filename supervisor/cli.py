@@ -159,6 +159,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         scenario_path=args.scenario, duration_s=args.duration_s, recording_path=args.record,
         lockstep=args.lockstep, listen=args.listen, zenoh_config=args.zenoh_config,
         quiet=args.quiet, secure=args.secure, foxglove=args.foxglove,
+        **({} if args.max_robots is None else {"max_robots": args.max_robots}),
     ))
 
 
@@ -254,6 +255,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="formation",
@@ -332,6 +343,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--secure", action="store_true",
                    help="the router admits only this run's processes, each to its own keys")
     foxglove_option(p, "also start a live view for Foxglove on HOST:PORT")
+    # The default is robots.scenario.DEFAULT_MAX_ROBOTS, not imported here: pydantic
+    # would add 0.2 s to every command's start.
+    p.add_argument("--max-robots", type=_positive_int, metavar="N",
+                   help="start at most N robot processes (default 128)")
     network(p, connect=False)
     p.set_defaults(func=_cmd_run)
 
