@@ -36,7 +36,7 @@ PORT = 7447
 """Fixed: each run has its own namespaces, so ports never collide."""
 RATE_HZ = 50.0
 LEADER_TIMEOUT_S = 0.3
-"""As in test_commands_live: generous for a loaded 2-core machine."""
+"""As in test_command_cmd: generous for a loaded 2-core machine."""
 MARGIN_TICKS = 5
 """Holding comes within a tick of the timeout; the rest is for a loaded 2-core machine."""
 LEASE_S = 3.0
