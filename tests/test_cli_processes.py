@@ -213,3 +213,7 @@ def test_each_robot_logs_its_start_first_tick_and_end_at_info_and_no_warning(
                      "time 0.00 s (seq 0): mode", "INFO run over at tick"):
             assert said in text, (path.name, text)
         assert "WARNING" not in text and "Traceback" not in text, (path.name, text)
+    # The supervisor too ends a normal run without a warning: robots that leave after
+    # their last tick finished, they are not lost.
+    supervisor_log = (tmp_path / "short.supervisor.log").read_text(encoding="utf-8")
+    assert "WARNING" not in supervisor_log and "Traceback" not in supervisor_log, supervisor_log

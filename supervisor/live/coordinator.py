@@ -278,8 +278,17 @@ class Supervisor:
                 del self.known.leaving[(role, name)]
                 if name in self.known.alive.get(role, set()):
                     self.known.alive[role].discard(name)
-                    log.warning("%s %s is gone", role, name)
+                    if role == "robot" and self._reached_the_end(name):
+                        log.info("robot %s finished the run and left", name)
+                    else:
+                        log.warning("%s %s is gone", role, name)
                     self.known.changed.notify_all()
+
+    def _reached_the_end(self, robot_id: str) -> bool:
+        """Whether ``robot_id`` published its state of the run's last tick (lock held): its
+        token going then is a normal end, not a loss."""
+        final_s = self.ticks / self.scenario.control_rate_hz
+        return self.known.last_time_s.get(robot_id, -1.0) >= final_s - 1e-9
 
     def check_link(self) -> bool:
         """Whether the supervisor has its router; after the link came back, ask liveliness
