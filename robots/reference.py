@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from robots.angles import wrap_angle
 
 __all__ = [
+    "STEP_S",
     "WHEEL_MARGIN",
     "Blend",
     "FormationReference",
@@ -88,12 +89,18 @@ def min_jerk(tau: float) -> tuple[float, float]:
     return t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau)), 30.0 * t2 * (1.0 - tau) ** 2
 
 
+STEP_S = 1e-9
+"""A blend this short or shorter is a step: its rates (``delta / T``) and accelerations
+(``delta / T**2``) would overflow a float or be meaningless beside millisecond ticks."""
+
+
 @dataclass(frozen=True)
 class Blend:
     """One scalar moving from ``start`` to ``start + delta`` between t0_s and t0_s + duration_s.
 
     It starts with rate ``start_rate`` (per second) and acceleration ``start_accel`` (per
-    second squared) and ends at rest. ``duration_s == 0`` is a step at t0_s. A constant is
+    second squared) and ends at rest. ``duration_s`` up to ``STEP_S`` is a step at t0_s
+    (shorter blends' rates would overflow a float, and no control tick sees them). A constant is
     a blend with delta 0 that starts at rest. Before t0_s a blend holds its start value at
     rest (in a schedule the previous reference is in force then).
     """
@@ -110,7 +117,7 @@ class Blend:
         if t_s < self.t0_s or self._constant():
             return self.start, 0.0, 0.0
         T = self.duration_s
-        if T <= 0.0 or t_s >= self.t0_s + T:
+        if T <= STEP_S or t_s >= self.t0_s + T:
             return self.start + self.delta, 0.0, 0.0
         tau = (t_s - self.t0_s) / T
         t2 = tau * tau
@@ -143,7 +150,7 @@ class Blend:
         largest of the window's ends and the extremes inside it (roots of the next
         derivative)."""
         T = self.duration_s
-        if self._constant() or T <= 0.0:
+        if self._constant() or T <= STEP_S:
             if order:
                 return 0.0
             held = [self.start] if from_s < self.t0_s else []

@@ -28,7 +28,7 @@ from robots.angles import wrap_angle
 from robots.controller import law_terms, twist_from_terms
 from robots.fleet import RobotSpec, build_fleet, depth_levels
 from robots.plant import integrate_pose, limit_twist, pose_rate
-from robots.reference import stack_samples
+from robots.reference import STEP_S, stack_samples
 from robots.scenario import Scenario
 
 __all__ = ["FleetCommand", "Trace", "simulate"]
@@ -107,7 +107,7 @@ class _Fleet:
         self.schedules = [m.reference for m in followers if m.reference is not None]
         self.blends = sorted({(b.t0_s, b.end_s()) for sch in self.schedules
                               for ref in (sch.initial, *sch.references)
-                              for b in (ref.length, ref.phi) if b.duration_s > 0.0})
+                              for b in (ref.length, ref.phi) if b.duration_s > STEP_S})
 
     def integration_grid(self, until_s: float) -> tuple[Array, Array]:
         """The sorted instants up to ``until_s`` where a plan's twist may jump or a

@@ -7,7 +7,7 @@ import random
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
@@ -260,6 +260,9 @@ changes = st.builds(
 
 
 @given(st.lists(changes, max_size=6), st.floats(0.0, 25.0))
+# A blend of a denormal duration once gave infinite rates and a NaN phi* (it is a step).
+@example([ReferenceChange(0.0, 2.2250738585072014e-308, None, 0.0),
+          ReferenceChange(0.5, 0.0, None, 0.0), ReferenceChange(5e-324, 1.0, None, 0.0)], 0.0)
 def test_a_pruned_schedule_gives_the_same_samples_from_then_on(
     requested: list[ReferenceChange], prune_s: float
 ) -> None:
