@@ -8,6 +8,7 @@ run goes into the file both as a message on the fleet's scenario key and as a me
 record.
 
 * ``writer``: ``LogWriter``, the file's names (profile, metadata keys).
+* ``chunks``: a chunk's records, inflated within a bound set by its compressed size.
 * ``reader``: ``LogReader``, front to back, tolerating a file cut short or damaged.
 * ``salvage``: the records of a damaged file that check out, past the damage.
 * ``integrity``: whether a file is whole (magic, header, footer, summary and chunk
@@ -17,11 +18,13 @@ record.
   messages on schedule. Import these two by module: they need zenoh, the rest does not.
 """
 
+from bus.recording.chunks import MAX_INFLATION, InflateError, chunk_records, inflate_limit
 from bus.recording.copier import LogCopier
 from bus.recording.integrity import (
     CHUNK_CHECK_BUDGET_BYTES,
     MCAP_MAGIC,
     MCAP_READ_ERRORS,
+    RECORD_PREFIX_BYTES,
     LogStatus,
     TrustedSummary,
     check_log_start,
@@ -40,10 +43,13 @@ from bus.recording.writer import (
 __all__ = [
     "CHUNK_CHECK_BUDGET_BYTES",
     "INVALID_METADATA_KEY",
+    "MAX_INFLATION",
     "MCAP_MAGIC",
     "MCAP_READ_ERRORS",
     "PROFILE",
+    "RECORD_PREFIX_BYTES",
     "SCENARIO_METADATA",
+    "InflateError",
     "LogCopier",
     "LogReader",
     "LogStatus",
@@ -52,7 +58,9 @@ __all__ = [
     "TrustedSummary",
     "check_log_start",
     "chunk_crcs_match",
+    "chunk_records",
     "default_log_path",
+    "inflate_limit",
     "message_type_for_topic",
     "trusted_summary",
 ]

@@ -22,10 +22,11 @@ from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import FOOTER_SIZE, McapReader, make_reader
 from mcap.records import Chunk, Footer, Header, Metadata, Statistics
-from mcap.stream_reader import MAGIC_SIZE, CRCValidationError, get_chunk_data_stream
+from mcap.stream_reader import MAGIC_SIZE, CRCValidationError
 from mcap.summary import Summary
 from mcap.writer import MCAP0_MAGIC
 
+from bus.recording.chunks import InflateError, chunk_records, inflate_limit
 from robots.errors import LogError
 
 __all__ = [
@@ -57,9 +58,12 @@ MCAP_READ_ERRORS: tuple[type[BaseException], ...] = (
     RuntimeError,  # what lz4.frame raises for an lz4 chunk that does not decompress
     KeyError,  # the summary's reader: a message on a channel the summary does not hold
     OSError,  # the file itself cannot be read on
+    InflateError,  # a chunk that would inflate past its bound (``bus.recording.chunks``)
 )
-"""What the ``mcap`` readers raise on a damaged or cut file (found by fuzzing them): the
-read ends there, and what was read before stays good."""
+"""What the ``mcap`` readers (and ``bus.recording.chunks``) raise on a damaged or cut
+file (found by fuzzing them): the read ends there, and what was read before stays good.
+``InflateError`` is in it for the readers that go on past damage; the others refuse the
+file."""
 
 LogStatus = Literal["complete", "truncated", "corrupt"]
 """``complete``: read to its footer. ``truncated``: the file ends before its footer (a
@@ -250,18 +254,20 @@ CHUNK_CHECK_BUDGET_BYTES = 256 * 2**20
 
 def chunk_crcs_match(trusted: TrustedSummary, f: IO[bytes],
                      budget_bytes: int = CHUNK_CHECK_BUDGET_BYTES) -> bool | None:
-    """Whether every chunk the summary indexes decompresses and matches its CRC (chunks
-    without one only decompress); None, without reading any, when they hold more than
-    ``budget_bytes`` uncompressed."""
+    """Whether every chunk the summary indexes decompresses (within
+    ``bus.recording.chunks``' bound) and matches its CRC (chunks without one only
+    decompress); None, without reading any, when they hold more than ``budget_bytes``
+    uncompressed. An index that states more than its chunk may inflate to is damage."""
     indexes = trusted.summary.chunk_indexes
+    if any(i.uncompressed_size > inflate_limit(i.compressed_size) for i in indexes):
+        return False
     if sum(i.uncompressed_size for i in indexes) > budget_bytes:
         return None
     try:
         for index in indexes:
             f.seek(index.chunk_start_offset + RECORD_PREFIX_BYTES)
             body = f.read(index.chunk_length - RECORD_PREFIX_BYTES)
-            get_chunk_data_stream(Chunk.read(ReadDataStream(io.BytesIO(body))),
-                                  validate_crc=True)
+            chunk_records(Chunk.read(ReadDataStream(io.BytesIO(body))), validate_crc=True)
     except MCAP_READ_ERRORS:
         return False
     return True

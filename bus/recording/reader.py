@@ -8,13 +8,14 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.records import Channel, Footer, McapRecord, Metadata, Schema
+from mcap.records import Channel, Chunk, Footer, McapRecord, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from pydantic import BaseModel
 
 from bus.keys import parse_key
 from bus.messages import MESSAGE_TYPES, Message, decode, schema_name
+from bus.recording.chunks import InflateError, chunk_records
 from bus.recording.integrity import MCAP_MAGIC, MCAP_READ_ERRORS, LogStatus, read_outcome
 from bus.recording.salvage import Damage, salvage_records
 from bus.recording.writer import SCENARIO_METADATA
@@ -72,7 +73,9 @@ class LogReader:
     hold what was seen. Messages come in file order, which for formation logs is receipt
     (log-time) order.
 
-    By default the read ends at the first damage. With ``skip_damage`` it goes on past
+    Chunks are inflated within the bound of ``bus.recording.chunks``: by default a chunk
+    past it raises ``LogError`` (the file was made to exhaust the reader), other damage
+    ends the read. With ``skip_damage`` the read goes on past both
     it (``bus.recording.salvage``): every chunk that checks out is read, ``damage`` lists
     the byte ranges skipped, and channels declared only in a lost chunk are taken from
     the file's summary when it has a readable one.
@@ -102,33 +105,21 @@ class LogReader:
         footer_seen = False
         with self.path.open("rb") as f:
             # CRCs catch chunks damaged in place; no record can be longer than the file.
+            # Chunks come whole and are inflated here, within their bound.
             records = StreamReader(
-                f, validate_crcs=True, record_size_limit=max(1, self.path.stat().st_size)
+                f, emit_chunks=True, validate_crcs=True,
+                record_size_limit=max(1, self.path.stat().st_size),
             ).records
             try:
                 for record in records:
-                    if isinstance(record, McapMessage):
-                        channel = self.channels.get(record.channel_id)
-                        if channel is None:
-                            continue
-                        schema = self.schemas.get(channel.schema_id)
-                        yield LoggedMessage(
-                            topic=channel.topic,
-                            schema_name=schema.name if schema else "",
-                            channel_id=record.channel_id,
-                            log_time_ns=record.log_time,
-                            publish_time_ns=record.publish_time,
-                            sequence=record.sequence,
-                            data=bytes(record.data),
-                        )
-                    elif isinstance(record, Schema):
-                        self.schemas[record.id] = record
-                    elif isinstance(record, Channel):
-                        self.channels[record.id] = record
-                    elif isinstance(record, Metadata):
-                        self.metadata[record.name] = dict(record.metadata)
-                    elif isinstance(record, Footer):
-                        footer_seen = True
+                    inner = chunk_records(record) if isinstance(record, Chunk) else (record,)
+                    for item in inner:
+                        message = self._take(item)
+                        if message is not None:
+                            yield message
+                    footer_seen = footer_seen or isinstance(record, Footer)
+            except InflateError as exc:
+                raise LogError(f"{self.path}: {exc}; refusing to read on") from None
             except MCAP_READ_ERRORS as exc:  # damage ends the readable part
                 self.problem = _describe(exc)
         if not footer_seen:

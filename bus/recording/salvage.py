@@ -2,7 +2,8 @@
 byte ranges that do not.
 
 The file is walked record by record by its own length prefixes (opcode, uint64 length).
-A chunk whose CRC fails or that does not decompress is skipped by its length; a record
+A chunk whose CRC fails, that does not decompress, or that would inflate past its bound
+(``bus.recording.chunks``) is skipped by its length; a record
 prefix that is not one (an unknown opcode, a length past the end of the file) starts a
 search for the next chunk that checks out: the byte ``0x06`` followed by a chunk whose
 fields agree with its length, whose data decompresses to its stated size and matches its
@@ -25,8 +26,9 @@ from pathlib import Path
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, McapRecord, Message, Metadata, Schema
-from mcap.stream_reader import MAGIC_SIZE, breakup_chunk
+from mcap.stream_reader import MAGIC_SIZE
 
+from bus.recording.chunks import chunk_records
 from bus.recording.integrity import MCAP_MAGIC, MCAP_READ_ERRORS, RECORD_PREFIX_BYTES
 
 __all__ = ["Damage", "salvage_records"]
@@ -62,8 +64,7 @@ def _parse(opcode: int, body: bytes, decode_chunks: bool = True) -> list[McapRec
     if opcode == Opcode.CHUNK:
         if not decode_chunks:
             return []
-        chunk = Chunk.read(stream)
-        return list(breakup_chunk(chunk, validate_crc=True))
+        return chunk_records(Chunk.read(stream), validate_crc=True)
     if opcode == Opcode.SCHEMA:
         return [Schema.read(stream)]
     if opcode == Opcode.CHANNEL:

@@ -13,14 +13,15 @@ how the read ended. ``full_scan=True`` reads front to back even when a summary i
 
 from __future__ import annotations
 
+import io
 import sys
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Literal
 
-from mcap.reader import McapReader
-from mcap.records import Channel, Header, Schema
+from mcap.data_stream import ReadDataStream
+from mcap.records import Channel, Chunk, Header, Message, Schema
 from pydantic import BaseModel, ConfigDict
 
 from bus.keys import parse_key
@@ -28,12 +29,14 @@ from bus.messages import ScenarioMessage, decode
 from bus.recording import (
     INVALID_METADATA_KEY,
     MCAP_READ_ERRORS,
+    RECORD_PREFIX_BYTES,
     SCENARIO_METADATA,
     LogReader,
     LogStatus,
     TrustedSummary,
     check_log_start,
     chunk_crcs_match,
+    chunk_records,
     trusted_summary,
 )
 from robots.errors import FormationError
@@ -179,7 +182,7 @@ def _from_summary(path: Path, size: int, header: Header | None) -> _Contents | N
             trusted = trusted_summary(f, size)
             if trusted is None:
                 return None
-            contents = _summary_contents(trusted, header)
+            contents = _summary_contents(trusted, header, f)
             crcs = chunk_crcs_match(trusted, f)
             contents.chunks_checked = crcs is not None
             contents.chunk_damage = crcs is False
@@ -188,13 +191,13 @@ def _from_summary(path: Path, size: int, header: Header | None) -> _Contents | N
         return None
 
 
-def _summary_contents(trusted: TrustedSummary, header: Header) -> _Contents:
+def _summary_contents(trusted: TrustedSummary, header: Header, f: IO[bytes]) -> _Contents:
     summary, stats = trusted.summary, trusted.statistics
     counts = {cid: int(n) for cid, n in stats.channel_message_counts.items()}
     metadata = {m.name: dict(m.metadata) for m in trusted.metadata}
     scenario_data = None
     if SCENARIO_METADATA not in metadata:
-        scenario_data = _first_scenario_message(trusted.reader, summary.channels, counts)
+        scenario_data = _first_scenario_message(trusted, f, counts)
     has_messages = stats.message_count > 0
     return _Contents(
         header=header, status="complete", problem=None, read_from="summary",
@@ -207,16 +210,26 @@ def _summary_contents(trusted: TrustedSummary, header: Header) -> _Contents:
 
 
 def _first_scenario_message(
-    reader: McapReader, channels: dict[int, Channel], counts: dict[int, int]
+    trusted: TrustedSummary, f: IO[bytes], counts: dict[int, int]
 ) -> bytes | None:
-    """The first message of the first scenario channel that has messages, read by index."""
-    for cid, channel in sorted(channels.items()):
+    """The first message of the first scenario channel that has messages, found by the
+    chunk indexes (each chunk inflated within its bound, ``bus.recording.chunks``)."""
+    for cid, channel in sorted(trusted.summary.channels.items()):
         if counts.get(cid) and _is_scenario_topic(channel.topic):
-            for _, _, message in reader.iter_messages(
-                topics=[channel.topic], log_time_order=False
-            ):
-                return bytes(message.data)
-            return None
+            return _first_message_on(trusted, f, cid)
+    return None
+
+
+def _first_message_on(trusted: TrustedSummary, f: IO[bytes], channel_id: int) -> bytes | None:
+    indexes = sorted(trusted.summary.chunk_indexes, key=lambda i: i.chunk_start_offset)
+    for index in indexes:
+        if index.message_index_offsets and channel_id not in index.message_index_offsets:
+            continue
+        f.seek(index.chunk_start_offset + RECORD_PREFIX_BYTES)
+        body = f.read(index.chunk_length - RECORD_PREFIX_BYTES)
+        for record in chunk_records(Chunk.read(ReadDataStream(io.BytesIO(body)))):
+            if isinstance(record, Message) and record.channel_id == channel_id:
+                return bytes(record.data)
     return None
 
 
