@@ -16,9 +16,11 @@ import importlib.metadata
 import logging
 import math
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from types import FrameType
 from typing import NoReturn
 
 from bus.endpoints import check_endpoint
@@ -480,12 +482,25 @@ def _run(args: argparse.Namespace) -> int:
     return code
 
 
+_FILE_VERBS = frozenset({"simulate", "analyze", "info", "repair", "export"})
+"""Verbs that only read and write files: SIGTERM interrupts them as SIGINT does."""
+
+
+def _interrupt(_signum: int, _frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``formation`` with ``argv`` (default: the process's arguments); the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.verb in {"router", "robot", "supervisor", "record", "replay", "view"}:
         _configure_logging(args.verb)
+    if args.verb in _FILE_VERBS:
+        # Raised between two bytecodes of the main thread, so the work stops within one
+        # bounded step (a chunk inflated, a tick simulated) and every ``finally`` runs
+        # (half-written outputs are removed); the default action would leave them.
+        signal.signal(signal.SIGTERM, _interrupt)
     try:
         return _run(args)
     except BrokenPipeError:

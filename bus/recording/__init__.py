@@ -19,7 +19,7 @@ record.
 """
 
 from bus.recording.chunks import MAX_INFLATION, InflateError, chunk_records, inflate_limit
-from bus.recording.copier import LogCopier
+from bus.recording.copier import MAX_CHANNELS, LogCopier
 from bus.recording.integrity import (
     CHUNK_CHECK_BUDGET_BYTES,
     MCAP_MAGIC,
@@ -43,6 +43,7 @@ from bus.recording.writer import (
 __all__ = [
     "CHUNK_CHECK_BUDGET_BYTES",
     "INVALID_METADATA_KEY",
+    "MAX_CHANNELS",
     "MAX_INFLATION",
     "MCAP_MAGIC",
     "MCAP_READ_ERRORS",

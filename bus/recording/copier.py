@@ -7,7 +7,10 @@ from mcap.writer import Writer
 
 from bus.recording.reader import LoggedMessage, LogReader
 
-__all__ = ["LogCopier"]
+__all__ = ["MAX_CHANNELS", "LogCopier"]
+
+MAX_CHANNELS = 65_535
+"""Channels an MCAP file can hold: ids are 16-bit, and 0 is none."""
 
 
 class LogCopier:
@@ -38,6 +41,10 @@ class LogCopier:
     def channel_count(self) -> int:
         """Channels written so far."""
         return len(self._channel_ids)
+
+    def has_channel(self, source_id: int) -> bool:
+        """Whether the source's channel ``source_id`` has been copied."""
+        return source_id in self._channel_ids
 
     def copy_message(self, message: LoggedMessage) -> None:
         """Append ``message`` on the copy of its channel."""

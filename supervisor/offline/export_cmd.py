@@ -31,9 +31,10 @@ from bus.foxglove import (
 )
 from bus.keys import parse_key
 from bus.messages import MessageError, RobotState, ScenarioMessage, decode, schema_name
-from bus.recording import PROFILE, LogCopier, LoggedMessage, LogReader
+from bus.recording import MAX_CHANNELS, PROFILE, LogCopier, LoggedMessage, LogReader
 from robots.errors import LogError
 from robots.scenario import RobotDefaults, Scenario
+from supervisor.offline.progress import ScanProgress
 
 __all__ = ["run_export"]
 
@@ -62,6 +63,7 @@ class _Export:
 
     def __init__(self, writer: Writer, reader: LogReader, geometry: GeometryOf) -> None:
         self._writer = writer
+        self._reader = reader
         self._copier = LogCopier(reader, writer)
         self._scene = FleetScene(geometry)
         self._foxglove_schemas: dict[str, int] = {}
@@ -75,11 +77,22 @@ class _Export:
         """Original messages copied so far."""
         return self._copier.message_count
 
+    def _make_room(self, channels: int) -> None:
+        """Raise ``LogError`` unless ``channels`` more channels fit in the output."""
+        have = self._copier.channel_count + len(self._foxglove_channels)
+        if have + channels > MAX_CHANNELS:
+            raise LogError(f"the export needs more than the {MAX_CHANNELS:,} channels an MCAP "
+                           f"file can hold ({have:,} written, {channels:,} more needed: the "
+                           "log's own plus 2 Foxglove channels a fleet)")
+
     def copy(self, msg: LoggedMessage) -> None:
+        if not self._copier.has_channel(msg.channel_id):
+            self._make_room(1)
         self._copier.copy_message(msg)
 
     def _foxglove(self, topic: str, schema: str, payload: object, msg: LoggedMessage) -> None:
         if topic not in self._foxglove_channels:
+            self._make_room(1)
             if schema not in self._foxglove_schemas:
                 self._foxglove_schemas[schema] = self._writer.register_schema(
                     schema, SchemaEncoding.JSONSchema, schema_data(schema)
@@ -113,6 +126,7 @@ class _Export:
     def finish(self) -> None:
         """Copy what the log declared but never used (schemas, empty channels) and its
         metadata records."""
+        self._make_room(sum(not self._copier.has_channel(c) for c in self._reader.channels))
         self._copier.copy_rest()
 
 
@@ -137,9 +151,11 @@ def run_export(log_path: Path, foxglove_out: Path) -> int:
             writer = Writer(stream, compression=CompressionType.ZSTD)
             writer.start(profile=PROFILE, library="formation export")
             export = _Export(writer, reader, scenario_geometry(scenario))
-            for msg in reader.messages():
-                export.copy(msg)
-                export.add_foxglove(msg)
+            with ScanProgress(f"exporting {log_path}", reader) as bar:
+                for msg in reader.messages():
+                    export.copy(msg)
+                    export.add_foxglove(msg)
+                    bar.seen(msg.log_time_ns)
             export.finish()
             writer.finish()
         os.replace(partial, foxglove_out)

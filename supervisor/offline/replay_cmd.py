@@ -3,6 +3,12 @@
 A replay onto the keys of a fleet that is running (a supervisor or robot of it alive on
 the router) would mix old states into the live ones, and into the live recording: it is
 refused unless asked for with ``into_live``.
+
+A file cannot make it slow or deaf: the first ``MAX_PUBLISHERS`` keys get a declared
+publisher and every other key goes out with a plain put (zenoh's declarations grow
+quadratically: 65,535 of them took 15 minutes); a key longer than ``MAX_KEY_BYTES`` or
+that zenoh refuses is skipped and counted; and SIGINT/SIGTERM ends it between two
+messages, whether paced or not, and while the file is read.
 """
 
 from __future__ import annotations
@@ -18,17 +24,88 @@ import zenoh
 
 from bus.keys import parse_key, settle_key
 from bus.presence import running_fleets
-from bus.recording import LogReader
+from bus.recording import LoggedMessage, LogReader
 from bus.recording.replay import ReplayError, ReplayPlan, replay
 from bus.session import ShutdownFlag, client_config, open_session
 from supervisor.offline.progress import Progress
 
-__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "run_replay", "target_fleets"]
+__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS", "run_replay",
+           "target_fleets"]
 
 EXIT_INTERRUPTED = 130
 """SIGINT/SIGTERM ended the replay (128 + SIGINT)."""
 EXIT_REFUSED = 1
 """The replay was refused: its target fleet is running."""
+MAX_PUBLISHERS = 256
+"""Keys that get a declared publisher (a fleet's own keys fit many times over)."""
+MAX_KEY_BYTES = 1024
+"""The longest key replayed: a key thousands of levels deep costs zenoh gigabytes."""
+
+
+class _ShutdownRequestedError(Exception):
+    """SIGINT/SIGTERM came while messages were being read or sent."""
+
+
+class _Sender:
+    """Puts messages on ``session``: a declared publisher for each of the first
+    ``MAX_PUBLISHERS`` keys, a plain put for the rest; keys that cannot be put are
+    skipped and counted. Raises ``_ShutdownRequestedError`` once ``shutdown`` is requested."""
+
+    def __init__(self, session: zenoh.Session, declarations: ExitStack,
+                 shutdown: ShutdownFlag) -> None:
+        self._session = session
+        self._declarations = declarations
+        self._shutdown = shutdown
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._refused: set[str] = set()
+        self.sent = 0
+        self.too_long = 0
+        """Messages skipped because their key is longer than ``MAX_KEY_BYTES``."""
+        self.refused = 0
+        """Messages skipped because zenoh refuses their key (``a//b``, a bad character)."""
+
+    def __call__(self, key: str, data: bytes) -> None:
+        if self._shutdown.requested:
+            raise _ShutdownRequestedError
+        if key in self._refused:
+            self.refused += 1
+            return
+        if len(key.encode("utf-8", "surrogatepass")) > MAX_KEY_BYTES:
+            self.too_long += 1
+            return
+        try:
+            pub = self._publishers.get(key)
+            if pub is None and len(self._publishers) < MAX_PUBLISHERS:
+                pub = self._publishers[key] = self._declarations.enter_context(
+                    self._session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK,
+                        reliability=zenoh.Reliability.RELIABLE))
+            if pub is not None:
+                pub.put(data)
+            else:
+                self._session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+            self.sent += 1
+        except (zenoh.ZError, UnicodeEncodeError):
+            self._refused.add(key)
+            self.refused += 1
+
+    def skipped_line(self) -> str | None:
+        """The warning for what was skipped, or None."""
+        parts = []
+        if self.refused:
+            parts.append(f"{self.refused:,} on {len(self._refused):,} keys zenoh refuses")
+        if self.too_long:
+            parts.append(f"{self.too_long:,} on keys longer than {MAX_KEY_BYTES:,} bytes")
+        return f"warning: skipped {' and '.join(parts)}" if parts else None
+
+
+def _read_all(reader: LogReader, shutdown: ShutdownFlag) -> list[LoggedMessage]:
+    messages = []
+    for m in reader.messages():
+        if shutdown.requested:
+            raise _ShutdownRequestedError
+        messages.append(m)
+    return messages
 
 
 def target_fleets(plan: ReplayPlan) -> list[str]:
@@ -78,8 +155,13 @@ def run_replay(
     if serve_only:
         raise ReplayError("--serve-only: it goes with --foxglove (without it there is "
                           "nothing but zenoh to replay to)")
+    shutdown = ShutdownFlag()
     reader = LogReader(log_path)
-    messages = list(reader.messages())
+    try:
+        messages = _read_all(reader, shutdown)
+    except _ShutdownRequestedError:
+        print(f"formation replay: interrupted while reading {log_path}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     if reader.truncated:
         print(f"warning: {log_path} was cut short ({reader.problem}); replaying its "
               f"{len(messages)} complete messages", file=sys.stderr)
@@ -91,8 +173,6 @@ def run_replay(
     span_s = (plan.messages[-1].log_time_ns - plan.messages[0].log_time_ns) / 1e9
     pace = "as fast as possible" if rate == 0 else f"at {rate:g}x ({span_s / rate:.2f} s)"
     where = f" onto fleet {fleet!r}" if fleet else ""
-    shutdown = ShutdownFlag()
-    publishers: dict[str, zenoh.Publisher] = {}
     all_late: list[int] = []
     rounds = 0
     config = client_config(connect, extra_config=zenoh_config)
@@ -104,28 +184,23 @@ def run_replay(
             return EXIT_REFUSED
         print(f"replaying {len(plan.messages):,} messages spanning {span_s:.2f} s {pace}"
               f"{where} via {connect}")
-
-        def publish(key: str, data: bytes) -> None:
-            pub = publishers.get(key)
-            if pub is None:
-                pub = publishers[key] = declarations.enter_context(session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK,
-                    reliability=zenoh.Reliability.RELIABLE,
-                ))
-            pub.put(data)
-
+        send = _Sender(session, declarations, shutdown)
         while True:
             with Progress(f"replay{f' #{rounds + 1}' if loop else ''}", unit=" msgs",
                           delay_s=0.5, interval_s=2.0) as bar:
-                late = replay(plan, publish, clock_ns=time.monotonic_ns,
-                              sleep_s=shutdown.wait, progress=bar.update)
+                try:
+                    late = replay(plan, send, clock_ns=time.monotonic_ns,
+                                  sleep_s=shutdown.wait, progress=bar.update)
+                except _ShutdownRequestedError:
+                    late = []  # a pass cut short: its lateness is not reported
             all_late += late
             rounds += 1
             if not loop or shutdown.requested:
                 break
-    sent = len(all_late)
-    print(f"sent {sent:,} messages in {rounds} pass{'es' if rounds != 1 else ''}"
+    print(f"sent {send.sent:,} messages in {rounds} pass{'es' if rounds != 1 else ''}"
           f"{' (interrupted)' if shutdown.requested else ''}")
+    if (skipped := send.skipped_line()) is not None:
+        print(skipped, file=sys.stderr)
     if rate > 0 and all_late:
         ms = np.asarray(all_late, dtype=np.float64) / 1e6
         print(f"lateness against the schedule: p50 {np.percentile(ms, 50):.3f} ms, "

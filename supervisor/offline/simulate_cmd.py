@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 import time
 from pathlib import Path
@@ -36,9 +38,16 @@ def run_simulate(
             scenario, sampled=sampled, duration_s=duration_s,
             progress=lambda t, total: bar.update(t, total),
         )
-    with Progress(f"writing {path}", unit=" ticks") as writing:
-        count = write_trace(path, trace, scenario, fleet,
-                            progress=lambda k, n: writing.update(k, n))
+    part = path.with_name(f".{path.name}.part")
+    try:
+        # Written next to its place and renamed: an interrupted run leaves no half file.
+        with Progress(f"writing {path}", unit=" ticks") as writing:
+            count = write_trace(part, trace, scenario, fleet,
+                                progress=lambda k, n: writing.update(k, n))
+        os.replace(part, path)
+    finally:
+        with contextlib.suppress(OSError):
+            part.unlink()
     elapsed = time.monotonic() - t0
     report = analyze_series(path, load_series(path))
     print(f"simulated {scenario.name!r} ({mode}, {len(trace.robot_ids)} robots, "
