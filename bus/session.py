@@ -93,6 +93,8 @@ def router_config(
     config = _base("router", lease_ms, extra_config)
     _insert(config, "listen/endpoints", [_endpoint(listen)])
     _insert(config, "timestamping/enabled", True)
+    # Read-only: it lists who holds a token (``bus.presence.token_holders``).
+    _insert(config, "adminspace", {"enabled": True, "permissions": {"read": True, "write": False}})
     return config
 
 

@@ -9,6 +9,15 @@ tokens: the only one is used, several are listed.
 
 With ``--json``, stdout holds the reply as one JSON document and the verdict line goes to
 stderr; without, the verdict (``accepted: ...`` / ``rejected: ...``) is on stdout.
+
+Only the supervisor's answer counts. The query goes to every queryable on the key and
+every reply is kept (zenoh's default consolidation keeps the newest-stamped one: a
+forger's future-stamped reply won it); a reply counts only from the session the run's
+config names as the supervisor (``supervisor.json5`` beside the ``--zenoh-config``, under
+``--secure``) or, without one, from a session that holds the fleet's supervisor token
+(the router's admin space lists them, ``bus.presence.token_holders``; when it cannot be
+read, every replier counts). Two different answers that count are a conflict, reported
+and never taken.
 """
 
 from __future__ import annotations
@@ -23,13 +32,14 @@ from typing import Any, TextIO
 
 import zenoh
 
-from bus.keys import request_key, status_key
+from bus.keys import alive_key, request_key, status_key
 from bus.messages import CommandReply, FleetStatus, MessageError, decode
-from bus.presence import alive_roles
+from bus.presence import alive_roles, canonical_zid, token_holders
 from bus.session import SessionError, client_config, open_session
+from robots.errors import FormationError
 
-__all__ = ["OPTIONS", "REPLY_TIMEOUT_S", "ask_supervisor", "flag_names", "print_status",
-           "run_command"]
+__all__ = ["OPTIONS", "REPLY_TIMEOUT_S", "ConflictingAnswersError", "ask_supervisor",
+           "configured_supervisor", "flag_names", "print_status", "run_command"]
 
 REPLY_TIMEOUT_S = 5.0
 
@@ -63,12 +73,61 @@ def _pick_fleet(session: zenoh.Session, connect: str) -> str:
                         f"{', '.join(sorted(fleets))}; choose one with --fleet")
 
 
-def _query(session: zenoh.Session, key: str, payload: bytes | None) -> bytes | None:
-    for reply in session.get(key, payload=payload, timeout=REPLY_TIMEOUT_S):
-        if reply.ok is not None:
-            data: bytes = reply.ok.payload.to_bytes()
-            return data
-    return None
+class ConflictingAnswersError(FormationError, RuntimeError):
+    """Two sessions that count as the supervisor gave different answers; neither is taken."""
+
+
+def configured_supervisor(zenoh_config: Path | None) -> str | None:
+    """The supervisor's zenoh id as the run's config names it: the ``id`` of the
+    ``supervisor.json5`` beside ``zenoh_config`` (the folder ``--secure`` writes), or None
+    when there is none."""
+    if zenoh_config is None:
+        return None
+    try:
+        text = (zenoh_config.parent / "supervisor.json5").read_text(encoding="utf-8")
+        zid = json.loads(text).get("id")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return canonical_zid(zid) if isinstance(zid, str) and zid.strip() else None
+
+
+def _replier(reply: zenoh.Reply) -> str:
+    rid = reply.replier_id
+    return "" if rid is None else canonical_zid(rid.zid)
+
+
+def _query(session: zenoh.Session, fleet: str, key: str, payload: bytes | None,
+           supervisor: str | None) -> bytes | None:
+    """The supervisor's answer on ``key``: replies from ``supervisor`` (a zenoh id) only,
+    or, without it, from the holders of the fleet's supervisor token (every replier when
+    the router does not say who holds it). None when none of them answered; raises
+    ``ConflictingAnswersError`` when they disagree."""
+    trusted = {supervisor} if supervisor is not None else token_holders(
+        session, alive_key(fleet, "supervisor", "supervisor"))
+    answers: dict[str, bytes] = {}
+    ignored: set[str] = set()
+    for reply in session.get(key, payload=payload, timeout=REPLY_TIMEOUT_S,
+                             target=zenoh.QueryTarget.ALL,
+                             consolidation=zenoh.ConsolidationMode.NONE):
+        if reply.ok is None:
+            continue
+        who = _replier(reply)
+        if trusted is not None and who not in trusted:
+            ignored.add(who or "unknown")
+            continue
+        answers.setdefault(who, reply.ok.payload.to_bytes())
+        if trusted is not None and trusted <= answers.keys():
+            break  # every session that counts has answered
+    if ignored:
+        print(f"warning: ignored the answer of {len(ignored)} session(s) that "
+              f"{'are not the configured supervisor' if supervisor else 'hold no supervisor token'}"
+              f" of fleet {fleet!r}: {', '.join(sorted(ignored))}", file=sys.stderr)
+    distinct = set(answers.values())
+    if len(distinct) > 1:
+        raise ConflictingAnswersError(
+            f"conflicting answers on {key} from {len(answers)} sessions that count as the "
+            f"supervisor of fleet {fleet!r} ({', '.join(sorted(answers))}): taking neither")
+    return next(iter(distinct), None)
 
 
 def _request_json(args: Any) -> dict[str, Any]:
@@ -101,14 +160,16 @@ def ask_supervisor(action: str, options: Mapping[str, Any], *, fleet: str, conne
                    zenoh_config: Path | None) -> bytes | None:
     """What ``formation command <action>`` with ``options`` (by the names in ``OPTIONS``;
     one left out is not given) gets from the supervisor: its answer's bytes, or None when
-    none came within ``REPLY_TIMEOUT_S``. Raises ``SessionError`` without a router."""
+    none came within ``REPLY_TIMEOUT_S``. Raises ``SessionError`` without a router,
+    ``ConflictingAnswersError`` when two sessions answer as the supervisor, differently."""
     config = client_config(connect, extra_config=zenoh_config, wait_for_router=False)
+    supervisor = configured_supervisor(zenoh_config)
     with open_session(config) as session:
         if action == "status":
-            return _query(session, status_key(fleet), None)
+            return _query(session, fleet, status_key(fleet), None, supervisor)
         args = SimpleNamespace(action=action, **{k: options.get(k) for k in OPTIONS[action]})
         payload = json.dumps(_request_json(args)).encode()
-        return _query(session, request_key(fleet), payload)
+        return _query(session, fleet, request_key(fleet), payload, supervisor)
 
 
 def print_status(status: FleetStatus, out: TextIO) -> None:
@@ -134,19 +195,20 @@ def print_status(status: FleetStatus, out: TextIO) -> None:
 
 def run_command(args: Any, out: TextIO | None = None) -> int:
     """Carry out ``formation command ...``; 0 accepted (or status shown), 1 rejected, no
-    answer, or no single fleet to ask."""
+    answer, conflicting answers, or no single fleet to ask."""
     out = out if out is not None else sys.stdout
     fleet: str | None = args.fleet
     config = client_config(args.connect, extra_config=args.zenoh_config, wait_for_router=False)
+    supervisor = configured_supervisor(args.zenoh_config)
     try:
         with open_session(config) as session:
             if fleet is None:
                 fleet = _pick_fleet(session, args.connect)
             if args.action == "status":
-                data = _query(session, status_key(fleet), None)
+                data = _query(session, fleet, status_key(fleet), None, supervisor)
             else:
-                data = _query(session, request_key(fleet),
-                              json.dumps(_request_json(args)).encode())
+                data = _query(session, fleet, request_key(fleet),
+                              json.dumps(_request_json(args)).encode(), supervisor)
             others = [] if data is not None else sorted(
                 f for f, roles in alive_roles(session).items()
                 if f != fleet and "supervisor" in roles)
@@ -154,7 +216,7 @@ def run_command(args: Any, out: TextIO | None = None) -> int:
         print(f"formation command: cannot reach the router at {args.connect}: {exc}",
               file=sys.stderr)
         return 1
-    except _NoFleetError as exc:
+    except (_NoFleetError, ConflictingAnswersError) as exc:
         print(f"formation command: {exc}", file=sys.stderr)
         return 1
     if data is None:

@@ -60,7 +60,12 @@ from bus.messages import MessageError, RobotState, ScenarioMessage, decode, sche
 from bus.recording import message_type_for_topic
 from bus.session import SessionError, ShutdownFlag, client_config, open_session
 from robots.scenario import Scenario
-from supervisor.live.command_cmd import OPTIONS, REPLY_TIMEOUT_S, ask_supervisor
+from supervisor.live.command_cmd import (
+    OPTIONS,
+    REPLY_TIMEOUT_S,
+    ConflictingAnswersError,
+    ask_supervisor,
+)
 
 __all__ = ["QUEUE_SAMPLES", "LiveView", "Operator", "ViewStats", "advertise_fleet", "run_view"]
 
@@ -135,6 +140,8 @@ class Operator:
         except SessionError as exc:
             raise ServiceFailedError(f"cannot reach the router at {self.connect}: {exc}"
                                      ) from None
+        except ConflictingAnswersError as exc:
+            raise ServiceFailedError(str(exc)) from None
         if data is None:
             raise ServiceFailedError(f"no supervisor of fleet {self.fleet!r} answered within "
                                      f"{REPLY_TIMEOUT_S:g} s at {self.connect}")
