@@ -496,16 +496,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.verb in {"router", "robot", "supervisor", "record", "replay", "view"}:
         _configure_logging(args.verb)
-    if args.verb in _FILE_VERBS:
-        # Raised between two bytecodes of the main thread, so the work stops within one
-        # bounded step (a chunk inflated, a tick simulated) and every ``finally`` runs
-        # (half-written outputs are removed); the default action would leave them.
-        signal.signal(signal.SIGTERM, _interrupt)
+    # A file verb's SIGTERM is raised between two bytecodes of the main thread, so the
+    # work stops within one bounded step (a chunk inflated, a tick simulated) and every
+    # ``finally`` runs (half-written outputs are removed); the default would leave them.
+    previous = signal.signal(signal.SIGTERM, _interrupt) if args.verb in _FILE_VERBS else None
     try:
         return _run(args)
     except BrokenPipeError:
         _quiet_stdout()
         return EXIT_BROKEN_PIPE
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
