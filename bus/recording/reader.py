@@ -73,9 +73,10 @@ class LogReader:
     hold what was seen. Messages come in file order, which for formation logs is receipt
     (log-time) order.
 
-    Chunks are inflated within the bound of ``bus.recording.chunks``: by default a chunk
-    past it raises ``LogError`` (the file was made to exhaust the reader), other damage
-    ends the read. With ``skip_damage`` the read goes on past both
+    Chunks are inflated within the bound of ``bus.recording.chunks``. By default the read
+    ends at the first damage, and a chunk past the bound is damage that also sets
+    ``refused`` (``messages()`` itself never raises). With ``skip_damage`` it goes on past
+    both
     it (``bus.recording.salvage``): every chunk that checks out is read, ``damage`` lists
     the byte ranges skipped, and channels declared only in a lost chunk are taken from
     the file's summary when it has a readable one.
@@ -90,6 +91,9 @@ class LogReader:
         self.problem: str | None = None
         self.skip_damage = skip_damage
         self.damage: list[Damage] = []
+        self.refused: str | None = None
+        """Why the read stopped at a chunk that would inflate past its bound (without
+        ``skip_damage``), else None: see ``check_not_refused``."""
         if not self.path.is_file():
             raise LogError(f"{self.path}: no such file")
         with self.path.open("rb") as f:
@@ -118,8 +122,9 @@ class LogReader:
                         if message is not None:
                             yield message
                     footer_seen = footer_seen or isinstance(record, Footer)
-            except InflateError as exc:
-                raise LogError(f"{self.path}: {exc}; refusing to read on") from None
+            except InflateError as exc:  # before the damage it also is
+                self.problem = _describe(exc)
+                self.refused = str(exc)
             except MCAP_READ_ERRORS as exc:  # damage ends the readable part
                 self.problem = _describe(exc)
         if not footer_seen:
@@ -172,6 +177,14 @@ class LogReader:
         for item in salvage_records(self.path, decode_chunks=False):
             if isinstance(item, Schema | Channel):
                 self._take(item)
+
+    def check_not_refused(self) -> None:
+        """Raise ``LogError`` if the read stopped at a chunk that would inflate past its
+        bound: a file made to exhaust a reader, which the commands that analyse, export
+        or replay refuse in one line (``formation repair`` reads past it)."""
+        if self.refused is not None:
+            raise LogError(f"{self.path}: {self.refused}; refusing to read on (formation "
+                           "repair keeps the rest)")
 
     def status(self) -> tuple[LogStatus, str | None]:
         """How the read ended (``complete``, ``truncated`` or ``corrupt``) and what stopped

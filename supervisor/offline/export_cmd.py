@@ -54,6 +54,7 @@ def _stored_scenario(log_path: Path) -> Scenario | None:
         if info is not None and info.kind == "scenario":
             with contextlib.suppress(MessageError):
                 return decode(ScenarioMessage, msg.data).scenario
+    reader.check_not_refused()
     return None
 
 
@@ -156,6 +157,7 @@ def run_export(log_path: Path, foxglove_out: Path) -> int:
                     export.copy(msg)
                     export.add_foxglove(msg)
                     bar.seen(msg.log_time_ns)
+            reader.check_not_refused()
             export.finish()
             writer.finish()
         os.replace(partial, foxglove_out)

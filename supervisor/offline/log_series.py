@@ -281,6 +281,7 @@ def load_series(
     loader = _Loader(progress)
     for msg in reader.messages():
         loader.add(msg)
+    reader.check_not_refused()
     robots = {rid: columns.series(rid) for rid, columns in loader.robots.items()}
     stored = reader.scenario()
     if stored is not None:

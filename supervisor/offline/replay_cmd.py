@@ -162,6 +162,7 @@ def run_replay(
     except _ShutdownRequestedError:
         print(f"formation replay: interrupted while reading {log_path}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    reader.check_not_refused()
     if reader.truncated:
         print(f"warning: {log_path} was cut short ({reader.problem}); replaying its "
               f"{len(messages)} complete messages", file=sys.stderr)
