@@ -114,6 +114,8 @@ def router_config(
     _insert(config, "timestamping/enabled", True)
     _insert(config, "transport/unicast/accept_pending", ACCEPT_PENDING)
     _insert(config, "transport/unicast/accept_timeout", ACCEPT_TIMEOUT_MS)
+    # Read-only: it lists who holds a token (``bus.presence.token_holders``).
+    _insert(config, "adminspace", {"enabled": True, "permissions": {"read": True, "write": False}})
     return config
 
 

@@ -16,9 +16,11 @@ import importlib.metadata
 import logging
 import math
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from types import FrameType
 from typing import NoReturn
 
 from bus.endpoints import check_endpoint
@@ -495,17 +497,32 @@ def _run(args: argparse.Namespace) -> int:
     return code
 
 
+_FILE_VERBS = frozenset({"simulate", "analyze", "info", "repair", "export"})
+"""Verbs that only read and write files: SIGTERM interrupts them as SIGINT does."""
+
+
+def _interrupt(_signum: int, _frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``formation`` with ``argv`` (default: the process's arguments); the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.verb in {"router", "robot", "supervisor", "record", "replay", "view"}:
         _configure_logging(args.verb)
+    # A file verb's SIGTERM is raised between two bytecodes of the main thread, so the
+    # work stops within one bounded step (a chunk inflated, a tick simulated) and every
+    # ``finally`` runs (half-written outputs are removed); the default would leave them.
+    previous = signal.signal(signal.SIGTERM, _interrupt) if args.verb in _FILE_VERBS else None
     try:
         return _run(args)
     except BrokenPipeError:
         _quiet_stdout()
         return EXIT_BROKEN_PIPE
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -9,13 +9,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.reader import make_reader
-from mcap.records import Channel, Footer, McapRecord, Metadata, Schema
+from mcap.records import Channel, Chunk, Footer, McapRecord, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from pydantic import BaseModel
 
 from bus.keys import parse_key
 from bus.messages import MESSAGE_TYPES, Message, decode, schema_name
+from bus.recording.chunks import InflateError, chunk_records
 from bus.recording.integrity import MCAP_MAGIC, MCAP_READ_ERRORS, LogStatus, read_outcome
 from bus.recording.salvage import Damage, salvage_records
 from bus.recording.writer import RECORDER_METADATA, SCENARIO_METADATA, RecorderCounts
@@ -76,7 +77,10 @@ class LogReader:
     hold what was seen. Messages come in file order, which for formation logs is receipt
     (log-time) order.
 
-    By default the read ends at the first damage. With ``skip_damage`` it goes on past
+    Chunks are inflated within the bound of ``bus.recording.chunks``. By default the read
+    ends at the first damage, and a chunk past the bound is damage that also sets
+    ``refused`` (``messages()`` itself never raises). With ``skip_damage`` it goes on past
+    both
     it (``bus.recording.salvage``): every chunk that checks out is read, ``damage`` lists
     the byte ranges skipped, and channels declared only in a lost chunk are taken from
     the file's summary when it has a readable one.
@@ -91,6 +95,9 @@ class LogReader:
         self.problem: str | None = None
         self.skip_damage = skip_damage
         self.damage: list[Damage] = []
+        self.refused: str | None = None
+        """Why the read stopped at a chunk that would inflate past its bound (without
+        ``skip_damage``), else None: see ``check_not_refused``."""
         if not self.path.is_file():
             raise LogError(f"{self.path}: no such file")
         with self.path.open("rb") as f:
@@ -106,33 +113,22 @@ class LogReader:
         footer_seen = False
         with self.path.open("rb") as f:
             # CRCs catch chunks damaged in place; no record can be longer than the file.
+            # Chunks come whole and are inflated here, within their bound.
             records = StreamReader(
-                f, validate_crcs=True, record_size_limit=max(1, self.path.stat().st_size)
+                f, emit_chunks=True, validate_crcs=True,
+                record_size_limit=max(1, self.path.stat().st_size),
             ).records
             try:
                 for record in records:
-                    if isinstance(record, McapMessage):
-                        channel = self.channels.get(record.channel_id)
-                        if channel is None:
-                            continue
-                        schema = self.schemas.get(channel.schema_id)
-                        yield LoggedMessage(
-                            topic=channel.topic,
-                            schema_name=schema.name if schema else "",
-                            channel_id=record.channel_id,
-                            log_time_ns=record.log_time,
-                            publish_time_ns=record.publish_time,
-                            sequence=record.sequence,
-                            data=bytes(record.data),
-                        )
-                    elif isinstance(record, Schema):
-                        self.schemas[record.id] = record
-                    elif isinstance(record, Channel):
-                        self.channels[record.id] = record
-                    elif isinstance(record, Metadata):
-                        self.metadata[record.name] = dict(record.metadata)
-                    elif isinstance(record, Footer):
-                        footer_seen = True
+                    inner = chunk_records(record) if isinstance(record, Chunk) else (record,)
+                    for item in inner:
+                        message = self._take(item)
+                        if message is not None:
+                            yield message
+                    footer_seen = footer_seen or isinstance(record, Footer)
+            except InflateError as exc:  # before the damage it also is
+                self.problem = _describe(exc)
+                self.refused = str(exc)
             except MCAP_READ_ERRORS as exc:  # damage ends the readable part
                 self.problem = _describe(exc)
         if not footer_seen:
@@ -185,6 +181,14 @@ class LogReader:
         for item in salvage_records(self.path, decode_chunks=False):
             if isinstance(item, Schema | Channel):
                 self._take(item)
+
+    def check_not_refused(self) -> None:
+        """Raise ``LogError`` if the read stopped at a chunk that would inflate past its
+        bound: a file made to exhaust a reader, which the commands that analyse, export
+        or replay refuse in one line (``formation repair`` reads past it)."""
+        if self.refused is not None:
+            raise LogError(f"{self.path}: {self.refused}; refusing to read on (formation "
+                           "repair keeps the rest)")
 
     def status(self) -> tuple[LogStatus, str | None]:
         """How the read ended (``complete``, ``truncated`` or ``corrupt``) and what stopped
