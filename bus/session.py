@@ -9,9 +9,11 @@ and gossip are off, so fleets on different ports never find each other.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import ipaddress
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -302,17 +304,30 @@ class ShutdownFlag:
         self.signal_name: str | None = None
         self._signalled_at: float | None = None
         self._stop_logged = False
+        # The handler runs in the main thread between two bytecodes, possibly while that
+        # thread holds the event's lock inside ``wait``: setting the event there can
+        # deadlock. It writes a byte to a pipe instead (no Python lock), and a helper
+        # thread sets the event.
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        threading.Thread(target=self._set_on_wake, name="shutdown-flag", daemon=True).start()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handle)
         # atexit runs after the interpreter has joined every non-daemon thread, so a
         # thread that holds the exit up is inside the time logged.
         atexit.register(self.log_stopped)
 
+    def _set_on_wake(self) -> None:
+        with contextlib.suppress(OSError):
+            os.read(self._wake_r, 1)
+        self.event.set()
+
     def _handle(self, signum: int, _frame: FrameType | None) -> None:
         if self._signalled_at is None:
             self._signalled_at = time.monotonic()
         self.signal_name = signal.Signals(signum).name
-        self.event.set()
+        with contextlib.suppress(BlockingIOError):
+            os.write(self._wake_w, b"!")
 
     def log_stopped(self) -> None:
         """Log how long after the signal the process is ending (once; nothing without a
@@ -323,8 +338,8 @@ class ShutdownFlag:
 
     @property
     def requested(self) -> bool:
-        return self.event.is_set()
+        return self.signal_name is not None or self.event.is_set()
 
     def wait(self, timeout_s: float) -> bool:
         """Sleep up to ``timeout_s``; True if shutdown was requested meanwhile."""
-        return self.event.wait(timeout_s)
+        return self.requested or self.event.wait(timeout_s)

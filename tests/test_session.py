@@ -33,3 +33,32 @@ def test_a_client_that_may_not_wait_for_its_router_fails_to_open_with_a_session_
     config = client_config(free_endpoint(), wait_for_router=False)
     with pytest.raises(SessionError, match="cannot open zenoh session"), open_session(config):
         pass
+
+
+def test_a_signal_during_a_wait_ends_the_wait_and_many_signals_never_block() -> None:
+    """The handler only writes to a pipe (setting the event from it could deadlock on the
+    event's own lock); a helper thread sets the event. 10,000 signals must not block the
+    handler on a full pipe."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from bus.session import ShutdownFlag
+
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        flag = ShutdownFlag()
+        threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGTERM)).start()
+        started = time.monotonic()
+        # 5 s: far above the 0.1 s timer on a loaded machine, far below a wait that
+        # never ends (which the 30 s timeout below would show as a failure too).
+        assert flag.wait(30.0)
+        assert time.monotonic() - started < 5.0
+        assert flag.requested and flag.signal_name == "SIGTERM"
+        for _ in range(10_000):
+            os.kill(os.getpid(), signal.SIGTERM)
+        assert flag.wait(0.0)
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
