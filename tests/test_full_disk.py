@@ -77,12 +77,12 @@ def test_a_recorder_on_a_full_disk_stops_at_once_and_the_launcher_reports_it_cle
 
 @pytest.fixture
 def small_tmpfs(tmp_path: Path) -> Iterator[Path]:
-    """A 256 KiB tmpfs, for as long as the test runs (skipped where none can be mounted)."""
+    """A 96 KiB tmpfs, for as long as the test runs (skipped where none can be mounted)."""
     mount = tmp_path / "small"
     mount.mkdir()
     if os.geteuid() != 0:
         pytest.skip("mounting a tmpfs needs root")
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mount)],
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=96k", "tmpfs", str(mount)],
                           capture_output=True, text=True, timeout=30)
     if made.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {made.stderr.strip()}")
