@@ -7,8 +7,10 @@ unmarked test that tries either fails at once, naming the marker.
 
 from __future__ import annotations
 
+import signal
 import subprocess
-from collections.abc import Callable, Generator
+import sys
+from collections.abc import Callable, Generator, Iterator
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, NoReturn
@@ -57,3 +59,22 @@ def write_scenario(tmp_path: Path) -> Callable[[str, str], Path]:
         return path
 
     return write
+
+
+@pytest.fixture(scope="module")
+def router() -> Iterator[str]:
+    """A real router on a free loopback endpoint for a module's tests; its endpoint. The
+    tests that use it start processes, so they are marked ``fleet``."""
+    from bus.session import client_config, open_session
+    from fleet_helpers import free_endpoint
+
+    endpoint = free_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "supervisor.cli", "router", "--listen",
+                             endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with open_session(client_config(endpoint)):
+            pass  # the router is up
+        yield endpoint
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)

@@ -11,7 +11,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +18,6 @@ import pytest
 from hostile_logs import write_bomb, write_many_channels, write_odd_channels
 
 from bus.recording import MAX_CHANNELS
-from bus.session import client_config, open_session
 from fleet_helpers import free_endpoint
 from supervisor.cli import main
 
@@ -162,18 +160,6 @@ def many_channels(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-@pytest.fixture(scope="module")
-def router() -> Iterator[str]:
-    endpoint = free_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "supervisor.cli", "router", "--listen",
-                             endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        with open_session(client_config(endpoint)):
-            pass  # the router is up
-        yield endpoint
-    finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=30)
 
 
 @pytest.mark.fleet

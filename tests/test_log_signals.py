@@ -15,14 +15,10 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from hostile_logs import write_states
-
-from bus.session import client_config, open_session
-from fleet_helpers import free_endpoint
 
 pytestmark = pytest.mark.fleet
 
@@ -55,18 +51,6 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"big": big, "cut": cut, "scenario": scenario, "folder": folder}
 
 
-@pytest.fixture(scope="module")
-def router() -> Iterator[str]:
-    endpoint = free_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "supervisor.cli", "router", "--listen",
-                             endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        with open_session(client_config(endpoint)):
-            pass  # the router is up
-        yield endpoint
-    finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=30)
 
 
 def _ended_after_signal(args: list[str], sig: signal.Signals = signal.SIGTERM, *,
