@@ -137,7 +137,9 @@ def test_a_router_killed_and_restarted_ends_nothing_and_the_supervisor_goes_on(
     log = (tmp_path / "supervisor.log").read_text(errors="replace")
     assert "lost the router" in log
     assert "router back" in log
-    assert "every robot is gone" not in log
+    # Nobody was taken for gone: not a robot, not the recorder (a token whose word of
+    # return beat the supervisor's fresh liveliness query counts as back).
+    assert " is gone" not in log, log
     assert "f1" in load_series(record).robots
 
 

@@ -160,6 +160,10 @@ class _Knowledge:
     leaving: dict[tuple[str, str], float] = field(default_factory=dict)
     """(role, name) of each member whose token went, with the instant (monotonic) after
     which it is gone unless its token came back (``Supervisor.confirm_departures``)."""
+    returned: set[tuple[str, str]] = field(default_factory=set)
+    """(role, name) of each member whose token came back since the link was last lost and
+    has not gone again: its PUT may arrive before the fresh liveliness query is answered,
+    so the query's silence about it is no sign of its loss."""
     linked: bool = True
     """Whether the supervisor's own session has its router (False from the moment zenoh
     reports the link gone until liveliness has been asked afresh after it came back)."""
@@ -249,7 +253,9 @@ class Supervisor:
                     log.info("%s %s is back", role, info.name)
                 members.add(info.name)
                 self.known.leaving.pop((role, info.name), None)
+                self.known.returned.add((role, info.name))
             else:
+                self.known.returned.discard((role, info.name))
                 # Zenoh drops every token when this session loses its router, sometimes a
                 # moment before the session says the router is gone: a token is only
                 # gone once its grace is over with the router still there.
@@ -262,6 +268,7 @@ class Supervisor:
         """Mark the link lost if the session has no router (lock held)."""
         if self.known.linked and not self._has_router():
             self.known.linked = False
+            self.known.returned.clear()
             log.warning("lost the router; nobody is declared gone until it is back")
 
     def confirm_departures(self) -> None:
@@ -311,17 +318,20 @@ class Supervisor:
         with self.known.changed:
             # Whoever did not answer yet may still be reconnecting (each client does so
             # by itself, at its own pace): they have a lease's time to come back.
+            # A token whose PUT came in while the query was on the wire is back too.
             self.known.leaving.clear()
             back_by = time.monotonic() + _RECONNECT_GRACE_S
             for role, members in self.known.alive.items():
                 for name in members - alive.get(role, set()):
-                    self.known.leaving[(role, name)] = back_by
+                    if (role, name) not in self.known.returned:
+                        self.known.leaving[(role, name)] = back_by
                 members.update(alive.get(role, set()))
             for role, names in alive.items():
                 self.known.alive.setdefault(role, set()).update(names)
             self.known.linked = True
             self.known.changed.notify_all()
-        robots = alive.get("robot", set())
+            robots = alive.get("robot", set()) | {
+                name for role, name in self.known.returned if role == "robot"}
         log.info("router back: %d of %d robots answered at once", len(robots),
                  len(self.robot_ids))
         return True
