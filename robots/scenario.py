@@ -27,6 +27,7 @@ from robots.reference import (
 
 __all__ = [
     "DEFAULT_MAX_ROBOTS",
+    "LOCKSTEP_WINDOW_TICKS",
     "MAX_COMMANDS",
     "MAX_NESTING",
     "MAX_SCENARIO_BYTES",
@@ -294,6 +295,12 @@ class Scenario(_Strict):
     def tick_count(self) -> int:
         """Number of control periods in the run (the last state is at tick_count)."""
         return tick_count(self.duration_s, self.control_rate_hz)
+
+
+LOCKSTEP_WINDOW_TICKS = 16
+"""Most lockstep ticks in flight at once: the supervisor's clock runs at most this far
+ahead of the slowest robot, so a robot keeps this many of its last states to send again
+after a loss (``robots.node.lockstep``)."""
 
 
 def tick_count(duration_s: float, control_rate_hz: float) -> int:

@@ -15,9 +15,12 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
+from robots.scenario import load_scenario
+from robots.simulation import simulate
 from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
@@ -169,3 +172,65 @@ def test_formation_run_restarts_a_killed_router_under_its_restart_rule_and_says_
     assert "router 'router' exited with signal SIGKILL" in out
     assert "restarting the router (1 of 3)" in out
     assert not processes_mentioning(endpoint)
+
+
+LOCKSTEP_CHAIN = """
+name = "rrls"
+duration_s = 20.0
+[router]
+restart = "on-failure"
+[[robots]]
+id = "leader"
+trajectory = { kind = "circle", speed_mps = 0.05, radius_m = 0.6 }
+[[robots]]
+id = "f1"
+leader = "leader"
+initial_error = { ex_m = 0.05, ey_m = -0.03, etheta_deg = 10.0 }
+[[robots]]
+id = "f2"
+leader = "f1"
+l_m = 0.25
+phi_deg = 180.0
+[[commands]]
+at_s = 15.0
+robot = "f2"
+phi_deg = 150.0
+duration_s = 2.0
+"""
+
+
+def test_a_lockstep_run_through_a_router_restart_still_equals_the_sampled_simulation(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path],
+) -> None:
+    # Ticks and states lost with the router are sent again (the clock repeats its latest
+    # tick after a second without an answer, and a robot that has done it sends its last
+    # states again): the run ends 0 and every pose is still the sampled simulation's.
+    scenario = write_scenario(LOCKSTEP_CHAIN, "rrls")
+    endpoint = free_endpoint()
+    record = tmp_path / "rrls.mcap"
+    run = start_fleet(scenario, record, endpoint, "--lockstep")
+    try:
+        with FleetWatcher(endpoint, "rrls") as watch:
+            watch.wait_for(lambda s: s.robot_id == "f2" and s.sim_time_s >= 3.0, 60.0)
+            (line,) = [p for p in processes_mentioning(endpoint)
+                       if "supervisor.cli router" in p and "python" in p]
+            subprocess.run(["kill", "-KILL", line.split(":", 1)[0]], check=True)
+        out, _ = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0, out
+    assert "restarting the router (1 of 3)" in out
+    log = load_series(record)
+    trace = simulate(load_scenario(scenario), sampled=True)
+    for i, rid in enumerate(trace.robot_ids):
+        series = log.robots[rid]
+        seqs, first = np.unique(series.seq, return_index=True)  # a state sent again is a copy
+        assert seqs.tolist() == list(range(len(trace.time_s))), rid
+        assert np.abs(series.pose[first, :2] - trace.pose[:, i, :2]).max() <= 1e-9, rid
+        if trace.leader_ids[i] is not None:
+            np.testing.assert_allclose(series.reference[first, 0], trace.reference[:, i, 0],
+                                       atol=1e-12)
+    f2 = log.robots["f2"]
+    assert np.degrees(f2.reference[:, 1]).min() == pytest.approx(150.0)  # the late change ran

@@ -1,8 +1,12 @@
 """The lockstep runtime: a robot steps once per supervisor tick, from its leader's state of
 that same tick, so a distributed run reproduces the sampled simulation exactly.
 
-Tick ``k`` waits for the supervisor's tick message ``k`` and, for a follower, for its
-leader's state ``seq == k`` (never predicted, never stale: it is of this very tick).
+Tick ``k`` waits for the supervisor's word that ticks up to ``k`` may go (a tick message
+``j >= k``: ticks are handed out in order, so one that was lost is covered by any later
+one) and, for a follower, for its leader's state ``seq == k`` (never predicted, never
+stale: it is of this very tick). A tick this robot has already done is the clock saying
+it heard nothing for a while (a router restart may have lost ticks or states): the robot
+sends its last states again, so a follower waiting for one of them gets it.
 """
 
 from __future__ import annotations
@@ -19,15 +23,15 @@ log = logging.getLogger("formation.robot")
 
 def run_lockstep(node: RobotNode, ticks: int) -> int:
     """Run ticks 0 to ``ticks`` as the supervisor hands them out; returns the exit code:
-    0 at the end or on shutdown, 1 for a tick out of order."""
+    0 at the end or on shutdown, 1 when a leader's state never came."""
     dt_s = node.scenario.tick_s()
+    released = -1  # every tick up to this one may go
     for k in range(ticks + 1):
-        tick = _next_tick(node)
-        if tick is None:
-            return 0
-        if tick != k:
-            log.error("lockstep: expected tick %d, got %d", k, tick)
-            return 1
+        if k > released:
+            tick = _next_tick(node, k)
+            if tick is None:
+                return 0
+            released = tick
         node.apply_commands(k * dt_s)
         leader = None
         if node.leader_id is not None:
@@ -41,11 +45,16 @@ def run_lockstep(node: RobotNode, ticks: int) -> int:
     return 0
 
 
-def _next_tick(node: RobotNode) -> int | None:
-    """The next tick from the supervisor, or None on shutdown."""
+def _next_tick(node: RobotNode, k: int) -> int | None:
+    """The supervisor's next word that tick ``k`` may go (the tick received, ``>= k``), or
+    None on shutdown; a tick already done on the way asks for the last states again."""
     while not node.shutdown.requested:
-        if (tick := node.inbox.next_tick(WAIT_SLICE_S)) is not None:
+        tick = node.inbox.next_tick(WAIT_SLICE_S)
+        if tick is None:
+            continue
+        if tick >= k:
             return tick
+        node.republish_recent()
     return None
 
 

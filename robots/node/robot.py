@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
@@ -38,7 +39,7 @@ from robots.node.inbox import Inbox
 from robots.plant import step_pose
 from robots.reference import ReferenceChange, ReferenceSchedule
 from robots.rules import reference_after_switch
-from robots.scenario import Scenario
+from robots.scenario import LOCKSTEP_WINDOW_TICKS, Scenario
 
 __all__ = ["STATE_PRIORITY", "WAIT_SLICE_S", "RobotNode"]
 
@@ -96,6 +97,8 @@ class RobotNode:
         self.pose: Pose = (float(p[0]), float(p[1]), float(p[2]))
         self.twist = (0.0, 0.0)
         self.seq = 0
+        self._recent: deque[bytes] = deque(maxlen=LOCKSTEP_WINDOW_TICKS + 1)
+        """The last states published, encoded (lockstep sends them again when asked)."""
         self.leader_id = self.spec.leader_id
         # Scheduled changes come from the supervisor as commands, not from the file.
         self.reference: ReferenceSchedule | None = None
@@ -267,14 +270,25 @@ class RobotNode:
         if self._publisher is None:
             raise RuntimeError("RobotNode.publish outside RobotNode.publishing")
         # Serialise first and stamp last, so the stamp is the instant the message leaves.
-        data = state.model_dump_json().encode()
-        self._publisher.put(stamp_encoded_state(data, self.clock.now_ns()))
+        data = stamp_encoded_state(state.model_dump_json().encode(), self.clock.now_ns())
+        self._publisher.put(data)
+        self._recent.append(data)
         if state.mode != self._mode:
             log.info("%s at sim time %.2f s (seq %d): mode %s", "first tick" if self._mode is None
                      else "mode change", t_s, self.seq, state.mode)
             self._mode = state.mode
         self.seq += 1
         self.twist = (decision.v_mps, decision.omega_rad_s)
+
+    def republish_recent(self) -> None:
+        """Lockstep: send the last ``LOCKSTEP_WINDOW_TICKS`` states again, as they were
+        (the clock asks for them when it heard nothing for a while: a router restart may
+        have lost them); whoever has them already keeps the first copy."""
+        if self._publisher is None:
+            return
+        log.info("the clock asked again: sending the last %d states again", len(self._recent))
+        for data in self._recent:
+            self._publisher.put(data)
 
     def coast(self, dt_s: float) -> None:
         """Carry the pose ``dt_s`` on with the command held (``twist``), as the wheels do."""

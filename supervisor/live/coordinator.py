@@ -59,7 +59,7 @@ from bus.messages import (
 from bus.session import DEFAULT_LEASE_MS, ShutdownFlag, client_config, open_session
 from robots.fleet import build_fleet
 from robots.reference import ReferenceChange, ReferenceSchedule
-from robots.scenario import Scenario, tick_count
+from robots.scenario import LOCKSTEP_WINDOW_TICKS, Scenario, tick_count
 from supervisor.live.validation import (
     FleetView,
     FollowerChange,
@@ -87,8 +87,10 @@ START_DELAY_S = 0.5
 """The common start instant is this far after the supervisor decides to start."""
 LOCKSTEP_TICK_TIMEOUT_S = 10.0
 """A lockstep tick that not every robot answers within this long fails the run."""
-LOCKSTEP_WINDOW_TICKS = 16
-"""Most lockstep ticks in flight at once (see ``Supervisor.lockstep_window``)."""
+LOCKSTEP_RESEND_S = 1.0
+"""Lockstep: the latest tick is sent again after this long without an answer, since a
+router restart may have lost it, or the states that answered it. A robot takes a tick it
+has done as the word to send its last states again (``robots.node.lockstep``)."""
 _STATE_RING_CAPACITY = 8192
 """Real time: states the supervisor keeps between two turns of its loop (oldest go first)."""
 _GONE_GRACE_S = 0.2
@@ -157,6 +159,9 @@ class _Knowledge:
     """Messages that reached the supervisor and did not validate."""
     answered: dict[int, int] = field(default_factory=dict)
     """Lockstep: how many robots have published their state of each tick."""
+    counted_seq: dict[str, int] = field(default_factory=dict)
+    """Lockstep: per robot, the highest tick counted in ``answered`` (a state sent again
+    after a loss is not counted twice)."""
     leaving: dict[tuple[str, str], float] = field(default_factory=dict)
     """(role, name) of each member whose token went, with the instant (monotonic) after
     which it is gone unless its token came back (``Supervisor.confirm_departures``)."""
@@ -352,12 +357,12 @@ class Supervisor:
                 self.known.rejected += 1
             return
         with self.known.changed:
-            previous = self.known.last_seq.get(state.robot_id, -1)
             self.known.last_seq[state.robot_id] = state.seq
             self.known.last_time_s[state.robot_id] = state.sim_time_s
             self.known.latest[state.robot_id] = state
             self.known.received_ns[state.robot_id] = time.time_ns()
-            if self.lockstep and state.seq > previous:
+            if self.lockstep and state.seq > self.known.counted_seq.get(state.robot_id, -1):
+                self.known.counted_seq[state.robot_id] = state.seq
                 # In lockstep a state's seq is its tick: count the robots done with it,
                 # and wake the clock only when the last one is.
                 count = self.known.answered.get(state.seq, 0) + 1
@@ -607,32 +612,51 @@ class Supervisor:
         tick_s = 1.0 / self.scenario.control_rate_hz
         window = self.lockstep_window()
         everyone = len(self.robot_ids)
+        latest: bytes | None = None  # the last tick message sent
         for k in range(self.ticks + 1 + window):
             done = k - window  # every robot must have answered this tick before we go on
-            if done >= 0:
-                deadline = time.monotonic() + LOCKSTEP_TICK_TIMEOUT_S
-                with self.known.changed:
-                    while self.known.answered.get(done, 0) < everyone:
-                        if self.shutdown.requested:
-                            return 0
-                        if time.monotonic() > deadline:
-                            late = [r for r in self.robot_ids
-                                    if self.known.last_seq.get(r, -1) < done]
-                            log.error("lockstep tick %d: no state from %s", done,
-                                      ", ".join(late))
-                            return 1
-                        self.known.changed.wait(0.05)
-                        self.confirm_departures()
-                    self.known.answered.pop(done, None)
+            if done >= 0 and not self._await_tick(done, everyone, latest):
+                return 0 if self.shutdown.requested else 1
             if k > self.ticks:
                 continue
             self._lockstep_tick = k
             self._send_due_commands(k * tick_s)
-            self._put(
-                tick_key(self.fleet),
-                TickMessage(seq=k, stamp_ns=time.time_ns(), tick=k).model_dump_json().encode(),
-            )
+            latest = TickMessage(seq=k, stamp_ns=time.time_ns(), tick=k).model_dump_json().encode()
+            self._put(tick_key(self.fleet), latest)
         return 0
+
+    def _await_tick(self, done: int, everyone: int, latest: bytes | None) -> bool:
+        """Wait until every robot answered tick ``done``; False on shutdown or when one did
+        not within ``LOCKSTEP_TICK_TIMEOUT_S`` with the router there. While the router is
+        gone the clock waits; after ``LOCKSTEP_RESEND_S`` without an answer it sends its
+        latest tick again (a tick is the word for every tick up to it)."""
+        deadline = time.monotonic() + LOCKSTEP_TICK_TIMEOUT_S
+        resend_at = time.monotonic() + LOCKSTEP_RESEND_S
+        while True:
+            with self.known.changed:
+                if self.known.answered.get(done, 0) >= everyone:
+                    self.known.answered.pop(done, None)
+                    return True
+                self.known.changed.wait(0.05)
+            if self.shutdown.requested:
+                return False
+            self.confirm_departures()
+            if not self.check_link():
+                away_from = time.monotonic()
+                while not self.shutdown.wait(0.01) and not self.check_link():
+                    pass
+                deadline += time.monotonic() - away_from
+                resend_at = time.monotonic()
+                continue
+            now = time.monotonic()
+            if now > deadline:
+                with self.known.changed:
+                    late = [r for r in self.robot_ids if self.known.counted_seq.get(r, -1) < done]
+                log.error("lockstep tick %d: no state from %s", done, ", ".join(late))
+                return False
+            if latest is not None and now >= resend_at:
+                self._put(tick_key(self.fleet), latest)
+                resend_at = now + LOCKSTEP_RESEND_S
 
 
 def run_supervisor(
