@@ -157,11 +157,11 @@ class _Knowledge:
     history: dict[str, list[FormationCommand]] = field(default_factory=dict)
     rejected: int = 0
     """Messages that reached the supervisor and did not validate."""
-    answered: dict[int, int] = field(default_factory=dict)
-    """Lockstep: how many robots have published their state of each tick."""
-    counted_seq: dict[str, int] = field(default_factory=dict)
-    """Lockstep: per robot, the highest tick counted in ``answered`` (a state sent again
-    after a loss is not counted twice)."""
+    answered: dict[int, set[str]] = field(default_factory=dict)
+    """Lockstep: the robots that have published their state of each tick not yet done (a
+    state sent again after a loss, or out of order, is counted once)."""
+    first_open_tick: int = 0
+    """Lockstep: every tick below this one is done; states of those are not counted."""
     leaving: dict[tuple[str, str], float] = field(default_factory=dict)
     """(role, name) of each member whose token went, with the instant (monotonic) after
     which it is gone unless its token came back (``Supervisor.confirm_departures``)."""
@@ -357,17 +357,18 @@ class Supervisor:
                 self.known.rejected += 1
             return
         with self.known.changed:
-            self.known.last_seq[state.robot_id] = state.seq
-            self.known.last_time_s[state.robot_id] = state.sim_time_s
-            self.known.latest[state.robot_id] = state
-            self.known.received_ns[state.robot_id] = time.time_ns()
-            if self.lockstep and state.seq > self.known.counted_seq.get(state.robot_id, -1):
-                self.known.counted_seq[state.robot_id] = state.seq
-                # In lockstep a state's seq is its tick: count the robots done with it,
+            # (A lockstep state sent again after a loss is older than what came since.)
+            if not self.lockstep or state.seq >= self.known.last_seq.get(state.robot_id, -1):
+                self.known.last_seq[state.robot_id] = state.seq
+                self.known.last_time_s[state.robot_id] = state.sim_time_s
+                self.known.latest[state.robot_id] = state
+                self.known.received_ns[state.robot_id] = time.time_ns()
+            if self.lockstep and state.seq >= self.known.first_open_tick:
+                # In lockstep a state's seq is its tick: note the robots done with it,
                 # and wake the clock only when the last one is.
-                count = self.known.answered.get(state.seq, 0) + 1
-                self.known.answered[state.seq] = count
-                if count >= len(self.robot_ids):
+                done = self.known.answered.setdefault(state.seq, set())
+                done.add(state.robot_id)
+                if len(done) >= len(self.robot_ids):
                     self.known.changed.notify_all()
             else:
                 self.known.changed.notify_all()
@@ -634,8 +635,9 @@ class Supervisor:
         resend_at = time.monotonic() + LOCKSTEP_RESEND_S
         while True:
             with self.known.changed:
-                if self.known.answered.get(done, 0) >= everyone:
+                if len(self.known.answered.get(done, ())) >= everyone:
                     self.known.answered.pop(done, None)
+                    self.known.first_open_tick = done + 1
                     return True
                 self.known.changed.wait(0.05)
             if self.shutdown.requested:
@@ -651,7 +653,8 @@ class Supervisor:
             now = time.monotonic()
             if now > deadline:
                 with self.known.changed:
-                    late = [r for r in self.robot_ids if self.known.counted_seq.get(r, -1) < done]
+                    late = [r for r in self.robot_ids
+                            if r not in self.known.answered.get(done, set())]
                 log.error("lockstep tick %d: no state from %s", done, ", ".join(late))
                 return False
             if latest is not None and now >= resend_at:

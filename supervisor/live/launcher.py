@@ -24,7 +24,6 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TextIO
@@ -488,17 +487,25 @@ def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
               file=opts.out)
 
 
-def _router_gone(router: _Child, listen: str, t0: float) -> Callable[[], str | None]:
-    """Why waiting for the router is pointless (it exited, or too long passed), or None."""
+class _StartWatch:
+    """What the launcher asks while its own session waits for the router: the policy for
+    every child that ended meanwhile (a router killed then is restarted under its rule,
+    as later: the fleet may already be running), and whether waiting is pointless."""
 
-    def why() -> str | None:
-        if router.process.poll() is not None:
-            return "the router exited"
-        if time.monotonic() - t0 > ROUTER_TIMEOUT_S:
-            return f"no answer from the router at {listen} after {ROUTER_TIMEOUT_S:g} s"
+    def __init__(self, fleet: _Fleet, scenario: Scenario, listen: str, t0: float,
+                 out: TextIO) -> None:
+        self._fleet, self._scenario, self._listen = fleet, scenario, listen
+        self._t0, self._out = t0, out
+        self.exit_code: int | None = None
+        """The run's exit code once the policy ended it while waiting."""
+
+    def why_give_up(self) -> str | None:
+        self.exit_code = _look_at_children(self._fleet, self._scenario, self._out)
+        if self.exit_code is not None:
+            return "the run ended while waiting for the router"
+        if time.monotonic() - self._t0 > ROUTER_TIMEOUT_S:
+            return f"no answer from the router at {self._listen} after {ROUTER_TIMEOUT_S:g} s"
         return None
-
-    return why
 
 
 @dataclass(frozen=True)
@@ -638,18 +645,18 @@ def _run_children(fleet: _Fleet, run: _Run, opts: LaunchOptions, shutdown: Shutd
         router = fleet.by_role("router")[0]
         config = client_config(opts.listen,
                                extra_config=run.zenoh_config("launcher", opts.zenoh_config))
+        starting = _StartWatch(fleet, run.scenario, opts.listen, t0, out)
         with contextlib.ExitStack() as stack:
             try:
                 session = stack.enter_context(open_session(
-                    config, shutdown, give_up=_router_gone(router, opts.listen, t0)))
+                    config, shutdown, give_up=starting.why_give_up))
             except ShutdownBeforeOpenError:
                 print(f"\n{shutdown.signal_name}: stopping the fleet", file=out)
                 return _Outcome(EXIT_INTERRUPTED, summarise=False)
             except SessionError as exc:
-                if router.process.poll() is not None:
-                    _report_death(router, out)
-                else:
-                    print(f"formation run: {exc}; the router's log: {router.log_path}", file=out)
+                if starting.exit_code is not None:  # the policy said why, child by child
+                    return _Outcome(starting.exit_code, summarise=False)
+                print(f"formation run: {exc}; the router's log: {router.log_path}", file=out)
                 return _Outcome(EXIT_FAILED, summarise=False)
             watch = stack.enter_context(
                 _Watch(session, run.scenario.name, progress=not opts.quiet))
