@@ -9,10 +9,17 @@ Two machines' clocks are never compared as they read: a leader's stamps are judg
 only against each other, through the offset of its clock from this one that the stamps
 of its own recent states give (``LinkClock``), and a state's freshness is when it was
 received here. A follower whose clock is off by seconds tracks as well as one on time.
+
+A formation command is judged by the same rules in the supervisor, before it is sent,
+and in the robot, on receipt: a command put straight on a robot's key by anyone else
+than the supervisor (nothing authenticates a sender without ``--secure``) is refused if
+it would not have passed. Each ``why_*`` rule returns the reason as one line, or None
+when the value passes.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,19 +31,32 @@ from robots.reference import (
     ReferenceChange,
     ReferenceSchedule,
     relative_motion,
+    required_speed_mps,
 )
 
 __all__ = [
     "CLOCK_WINDOW_NS",
     "FUTURE_TOLERANCE_NS",
     "MAX_CLOCK_OFFSET_NS",
+    "MAX_COMMAND_DURATION_S",
+    "MAX_REQUEST_DURATION_S",
+    "RECEIPT_WHEEL_MARGIN",
+    "CommandLimits",
     "LinkClock",
+    "ScheduledChange",
     "below_min_separation",
     "formation_coordinates",
     "leader_is_fresh",
     "reference_after_switch",
     "supersedes",
+    "wheel_speed_needed_rad_s",
+    "why_below_min_separation",
+    "why_command_refused",
+    "why_duration_refused",
     "why_from_the_future",
+    "why_not_finite",
+    "why_self_lead",
+    "why_too_fast",
 ]
 
 FUTURE_TOLERANCE_NS = 1_000_000_000
@@ -45,6 +65,15 @@ FUTURE_TOLERANCE_NS = 1_000_000_000
 MAX_CLOCK_OFFSET_NS = 600_000_000_000
 """The largest offset between two machines' clocks taken for skew (10 minutes): the first
 state of a link, before its offset is known, is refused only beyond it."""
+MAX_COMMAND_DURATION_S = 3600.0
+"""Longest blend a scheduled change (a scenario's ``commands``) may carry."""
+MAX_REQUEST_DURATION_S = 600.0
+"""Longest blend an operator may ask for; anything longer is almost surely a typo."""
+RECEIPT_WHEEL_MARGIN = 1.0
+"""The share of its wheels' limit a robot lets a received command's blend need. The
+supervisor plans within ``robots.reference.WHEEL_MARGIN`` (less) of it on a view a moment
+old; the robot, judging on its own reference and its leader's newest twist, refuses only
+what no such view could excuse: more than its wheels can turn."""
 CLOCK_WINDOW_NS = 10_000_000_000
 """A link's clock offset is estimated from the states received in this long (10 s): long
 enough that a backlog released after a cut of up to that long still reads as old."""
@@ -175,3 +204,106 @@ def reference_after_switch(
     target_phi = change.phi_rad if change.phi_rad is not None else float(now.phi_rad)
     return ReferenceSchedule(
         FormationReference.from_state(here, t_s, change.duration_s, target_l, target_phi))
+
+
+# -- formation commands -----------------------------------------------------------------------
+
+
+def why_not_finite(name: str, value: float | None) -> str | None:
+    """Why ``value`` (named ``name``; None: not given) is refused: it is NaN or infinite."""
+    if value is not None and not math.isfinite(value):
+        return f"{name}: {value!r} is not a finite number"
+    return None
+
+
+def why_duration_refused(duration_s: float, longest_s: float, *, step_allowed: bool
+                         ) -> str | None:
+    """Why a blend of ``duration_s`` is refused: longer than ``longest_s``, negative, or 0
+    where a step is not allowed (an operator's request; a scheduled change may be a step
+    of a value its wheels can follow at once, which ``why_too_fast`` judges)."""
+    if step_allowed and 0.0 <= duration_s <= longest_s:
+        return None
+    if not step_allowed and 0.0 < duration_s <= longest_s:
+        return None
+    lowest = "0 or more" if step_allowed else "more than 0"
+    return f"duration_s: {duration_s:g} s; expected {lowest} and at most {longest_s:g} s"
+
+
+def why_below_min_separation(l_m: float | None, min_separation_m: float) -> str | None:
+    """Why an l* of ``l_m`` is refused: below the fleet's ``min_separation_m``."""
+    if below_min_separation(l_m, min_separation_m):
+        return (f"l_m: {l_m:g} m is below the fleet's min_separation_m of "
+                f"{min_separation_m:g} m")
+    return None
+
+
+def why_self_lead(robot_id: str, leader: str | None) -> str | None:
+    """Why ``leader`` is refused as ``robot_id``'s new leader: it is the robot itself."""
+    if leader is not None and leader == robot_id:
+        return f"leader {leader!r}: a robot cannot lead itself"
+    return None
+
+
+def wheel_speed_needed_rad_s(
+    before: FormationReference, change: ReferenceChange, leader_twist: tuple[float, float],
+    wheel_radius_m: float,
+) -> float:
+    """Estimated peak wheel speed (rad/s) of a follower whose reference is ``before`` when
+    ``change`` is applied to it, its leader driving ``leader_twist`` = ``(v_mps,
+    omega_rad_s)`` (``robots.reference.required_speed_mps``, from the change's start on);
+    infinite for a step of a value (a blend of 0 s)."""
+    after = before.changed(change.t0_s, change.duration_s, change.l_m, change.phi_rad)
+    return required_speed_mps(after, [leader_twist], change.t0_s) / wheel_radius_m
+
+
+def why_too_fast(need_rad_s: float, max_wheel_speed_rad_s: float, margin: float) -> str | None:
+    """Why a change needing ``need_rad_s`` at the wheels is refused: more than ``margin``
+    (a fraction) of the wheels' ``max_wheel_speed_rad_s``."""
+    if need_rad_s > margin * max_wheel_speed_rad_s:
+        return (f"the change needs about {need_rad_s:.0f} rad/s at the wheels, above "
+                f"{margin:.0%} of the {max_wheel_speed_rad_s:g} rad/s limit")
+    return None
+
+
+ScheduledChange = tuple[float, float, float | None, float | None]
+"""A scenario's scheduled change of one robot as its command carries it: ``(start_s,
+duration_s, l_m, phi_rad)``."""
+
+
+@dataclass(frozen=True)
+class CommandLimits:
+    """What robot ``robot_id`` accepts in a formation command on what the command says
+    alone: an l* of at least ``min_separation_m``, and a blend an operator could ask
+    for (more than 0 s, at most ``MAX_REQUEST_DURATION_S``) unless the command is one of
+    the robot's ``scheduled`` changes, which the scenario's validation let through (a step
+    of 0 s, or up to ``MAX_COMMAND_DURATION_S``). Whether its wheels can follow is
+    ``why_too_fast``'s to say."""
+
+    robot_id: str
+    min_separation_m: float
+    scheduled: frozenset[ScheduledChange] = frozenset()
+
+
+def why_command_refused(
+    limits: CommandLimits, robot_id: str, start_s: float, duration_s: float,
+    l_m: float | None, phi_rad: float | None, leader: str | None,
+) -> str | None:
+    """Why a command to ``robot_id`` (blend ``l_m`` / ``phi_rad`` over ``duration_s`` from
+    sim time ``start_s``, and/or a new ``leader``) is refused by the robot ``limits``
+    are of, on what the command says alone; None if it passes. Its wheel speed needs the
+    robot's reference as well (``wheel_speed_needed_rad_s``, ``why_too_fast``). A command
+    that changes nothing is harmless and passes (the supervisor sends one when a request
+    names the leader a robot already has). These are the checks the supervisor makes
+    (``supervisor.live.validation``, the scenario's for scheduled changes), so a command
+    it sent passes and one put on the robot's key by anyone else must pass them too."""
+    if robot_id != limits.robot_id:
+        return f"addressed to {robot_id!r}"
+    for name, value in (("start_s", start_s), ("duration_s", duration_s), ("l_m", l_m),
+                        ("phi_rad", phi_rad)):
+        if (why := why_not_finite(name, value)) is not None:
+            return why
+    scheduled = leader is None and (start_s, duration_s, l_m, phi_rad) in limits.scheduled
+    longest_s = MAX_COMMAND_DURATION_S if scheduled else MAX_REQUEST_DURATION_S
+    return (why_duration_refused(duration_s, longest_s, step_allowed=scheduled)
+            or why_self_lead(robot_id, leader)
+            or why_below_min_separation(l_m, limits.min_separation_m))

@@ -1,6 +1,6 @@
 """Tests for robots.rules: leader freshness, states from the future, a link's clock
-offset, the minimum separation of a command, and the reference a leader switch starts
-from."""
+offset, the limits a formation command is judged by (in the supervisor and on receipt),
+and the reference a leader switch starts from."""
 
 from __future__ import annotations
 
@@ -13,18 +13,31 @@ from numpy.testing import assert_allclose
 from robots.controller import formation_error, place_follower
 from robots.decision import LeaderRef, LeaderSample, Pose
 from robots.plant import step_pose
-from robots.reference import ReferenceChange, ReferenceSample, ReferenceSchedule
+from robots.reference import (
+    FormationReference,
+    ReferenceChange,
+    ReferenceSample,
+    ReferenceSchedule,
+)
 from robots.rules import (
     CLOCK_WINDOW_NS,
     FUTURE_TOLERANCE_NS,
     MAX_CLOCK_OFFSET_NS,
+    CommandLimits,
     LinkClock,
     below_min_separation,
     formation_coordinates,
     leader_is_fresh,
     reference_after_switch,
     supersedes,
+    wheel_speed_needed_rad_s,
+    why_below_min_separation,
+    why_command_refused,
+    why_duration_refused,
     why_from_the_future,
+    why_not_finite,
+    why_self_lead,
+    why_too_fast,
 )
 
 NOW_NS = 1_700_000_000_000_000_000
@@ -293,3 +306,107 @@ def test_a_leader_state_supersedes_the_one_in_use_only_if_later_by_both_or_that_
     seq: int, sim_time_s: float, current_fresh: bool, replaces: bool
 ) -> None:
     assert supersedes(seq, sim_time_s, 4, 0.08, current_fresh) is replaces
+
+
+# -- formation commands -----------------------------------------------------------------------
+
+LIMITS = CommandLimits("f1", min_separation_m=0.2,
+                       scheduled=frozenset({(2.0, 0.0, 0.4, 1.0), (2.0, 1800.0, 0.4, 1.0)}))
+"""Robot f1, with a scheduled step of (l*, phi*) to (0.4 m, 1 rad) at 2 s and a slow one."""
+
+
+@pytest.mark.parametrize(
+    ("value", "reason"),
+    [(1.0, None), (None, None), (math.nan, "l_m: nan is not a finite number"),
+     (math.inf, "l_m: inf is not a finite number"), (-math.inf, "l_m: -inf is not")],
+)
+def test_a_value_must_be_finite_or_not_given(value: float | None, reason: str | None) -> None:
+    why = why_not_finite("l_m", value)
+    assert why is None if reason is None else (why is not None and why.startswith(reason))
+
+
+@pytest.mark.parametrize(
+    ("duration_s", "step_allowed", "refused"),
+    [(5.0, False, False), (600.0, False, False), (600.001, False, True), (0.0, False, True),
+     (-1.0, False, True), (0.0, True, False), (600.0, True, False), (-1e-9, True, True)],
+)
+def test_a_duration_is_bounded_and_a_step_allowed_only_where_asked(
+    duration_s: float, step_allowed: bool, refused: bool
+) -> None:
+    why = why_duration_refused(duration_s, 600.0, step_allowed=step_allowed)
+    assert (why is not None) is refused
+    if why is not None:
+        assert why.startswith("duration_s:") and "at most 600 s" in why
+
+
+def test_an_l_star_below_the_minimum_separation_is_refused_and_the_minimum_is_not() -> None:
+    assert why_below_min_separation(0.2, 0.2) is None
+    assert why_below_min_separation(None, 0.2) is None
+    assert why_below_min_separation(0.19, 0.2) == (
+        "l_m: 0.19 m is below the fleet's min_separation_m of 0.2 m")
+
+
+def test_a_robot_cannot_be_given_itself_as_leader() -> None:
+    assert why_self_lead("f1", "f1") == "leader 'f1': a robot cannot lead itself"
+    assert why_self_lead("f1", "leader") is None
+    assert why_self_lead("f1", None) is None
+
+
+def test_a_step_has_no_rates_and_needs_only_the_leader_speed_at_its_new_l_star() -> None:
+    # A step is judged by its duration (only a scheduled change may be one), not here.
+    before = FormationReference.constant(0.3, math.pi)
+    need = wheel_speed_needed_rad_s(before, ReferenceChange(2.0, 0.0, 3.0, None),
+                                    (0.05, 0.1), 0.01)
+    assert need == pytest.approx((0.05 + 0.1 * 3.0) / 0.01)
+
+
+def test_a_blend_of_three_metres_in_a_tenth_of_a_second_is_too_fast() -> None:
+    before = FormationReference.constant(0.3, math.pi)
+    need = wheel_speed_needed_rad_s(before, ReferenceChange(2.0, 0.1, 3.0, None),
+                                    (0.05, 0.0), 0.01)
+    assert need == pytest.approx((0.05 + 1.875 * 2.7 / 0.1) / 0.01)
+    assert why_too_fast(need, 100.0, 1.0) == (
+        "the change needs about 5068 rad/s at the wheels, above 100% of the 100 rad/s limit")
+
+
+def test_a_slow_blend_needs_the_leader_speed_plus_its_own_rate_at_the_wheels() -> None:
+    before = FormationReference.constant(0.3, math.pi)
+    need = wheel_speed_needed_rad_s(before, ReferenceChange(2.0, 10.0, 0.4, None),
+                                    (0.05, 0.0), 0.01)
+    # |v| plus the min-jerk peak rate 1.875 * 0.1 m / 10 s, over a 1 cm wheel.
+    assert need == pytest.approx((0.05 + 1.875 * 0.1 / 10.0) / 0.01)
+    assert why_too_fast(need, 100.0, 0.9) is None
+    assert why_too_fast(need, 5.0, 1.0) is not None
+
+
+@pytest.mark.parametrize(
+    ("command", "reason"),
+    [
+        ({}, None),
+        ({"l_m": None, "phi_rad": None}, None),
+        ({"duration_s": 0.0}, None),
+        ({"duration_s": 1800.0}, None),
+        ({"duration_s": 0.0, "l_m": 3.0}, "duration_s: 0 s; expected more than 0 and at "
+         "most 600 s"),
+        ({"duration_s": 0.0, "leader": "leader"}, "duration_s: 0 s; expected more than 0"),
+        ({"duration_s": 601.0}, "duration_s: 601 s; expected more than 0 and at most 600 s"),
+        ({"robot_id": "f2"}, "addressed to 'f2'"),
+        ({"start_s": math.nan}, "start_s: nan is not a finite number"),
+        ({"phi_rad": math.inf}, "phi_rad: inf is not a finite number"),
+        ({"duration_s": -1.0}, "duration_s: -1 s; expected more than 0 and at most 600 s"),
+        ({"leader": "f1"}, "leader 'f1': a robot cannot lead itself"),
+        ({"l_m": 0.1}, "l_m: 0.1 m is below the fleet's min_separation_m of 0.2 m"),
+    ],
+    ids=["a valid change", "a change of nothing", "a scheduled step",
+         "a scheduled half-hour blend", "a step not scheduled (3 m in 0 s)",
+         "a step with a leader switch", "longer than an operator may ask", "another robot's",
+         "a NaN start", "an infinite phi", "a negative duration",
+         "self-lead", "below the minimum separation"],
+)
+def test_a_command_is_refused_on_receipt_with_the_first_rule_it_breaks(
+    command: dict[str, object], reason: str | None
+) -> None:
+    fields: dict[str, object] = {"robot_id": "f1", "start_s": 2.0, "duration_s": 5.0,
+                                 "l_m": 0.4, "phi_rad": 1.0, "leader": None}
+    why = why_command_refused(LIMITS, **(fields | command))  # type: ignore[arg-type]
+    assert why is None if reason is None else (why is not None and why.startswith(reason))

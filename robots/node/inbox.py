@@ -27,7 +27,14 @@ from bus.messages import (
     decode,
 )
 from robots.node.clock import RobotClock
-from robots.rules import LinkClock, below_min_separation, supersedes, why_from_the_future
+from robots.rules import (
+    CommandLimits,
+    LinkClock,
+    ScheduledChange,
+    supersedes,
+    why_command_refused,
+    why_from_the_future,
+)
 
 __all__ = ["MAX_QUEUED_TICKS", "Inbox"]
 
@@ -44,15 +51,20 @@ class Inbox:
     network impairment applied to leader states in a real-time run; a leader state in use
     older than ``leader_timeout_ns`` (by receipt) gives way to any valid state of its
     leader, whatever its seq (None: only to a later one). Receipt times are read from
-    ``clock`` (the robot's, by default).
+    ``clock`` (the robot's, by default). ``scheduled`` are the robot's scheduled changes
+    as their commands carry them (``robots.rules.CommandLimits``).
     """
 
     def __init__(self, robot_id: str, min_separation_m: float,
                  impairment: LinkImpairment, leader_timeout_ns: int | None = None,
-                 clock: RobotClock | None = None) -> None:
+                 clock: RobotClock | None = None,
+                 scheduled: frozenset[ScheduledChange] = frozenset()) -> None:
         self.robot_id = robot_id
         self.clock = RobotClock(robot_id) if clock is None else clock
         self.min_separation_m = min_separation_m
+        self.limits = CommandLimits(robot_id, min_separation_m, scheduled)
+        """What a command must pass on receipt (``robots.rules.why_command_refused``); the
+        control loop judges its wheel speed against the robot's reference."""
         self.impairment = impairment
         self.leader_timeout_ns = leader_timeout_ns
         self.clocks: dict[str, LinkClock] = {}
@@ -110,19 +122,21 @@ class Inbox:
         self.ticks.put(tick)
 
     def on_command(self, sample: zenoh.Sample) -> None:
+        # Anyone on the router can put here without --secure: a command counts only on
+        # this robot's own command key (never a pattern) and within the limits the
+        # supervisor checks before sending one.
+        key = parse_key(str(sample.key_expr))
+        if key is None or key.kind != "command" or key.name != self.robot_id:
+            self.reject("command", f"on {str(sample.key_expr)!r}, not this robot's command key")
+            return
         try:
             cmd = decode(FormationCommand, sample.payload.to_bytes())
         except MessageError as exc:
             self.reject("command", exc)
             return
-        if cmd.robot_id != self.robot_id:
-            self.reject("command", f"addressed to {cmd.robot_id!r}")
-            return
-        if cmd.leader == self.robot_id:
-            self.reject("command", "a robot cannot lead itself")
-            return
-        if below_min_separation(cmd.l_m, self.min_separation_m):
-            self.reject("command", f"l_m {cmd.l_m} below min_separation_m {self.min_separation_m}")
+        if (why := why_command_refused(self.limits, cmd.robot_id, cmd.start_s, cmd.duration_s,
+                                       cmd.l_m, cmd.phi_rad, cmd.leader)) is not None:
+            self.reject("command", why)
             return
         self.commands.put(cmd)
 

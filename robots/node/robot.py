@@ -37,7 +37,13 @@ from robots.node.feeds import LeaderFeeds
 from robots.node.inbox import Inbox
 from robots.plant import step_pose
 from robots.reference import ReferenceChange, ReferenceSchedule
-from robots.rules import reference_after_switch
+from robots.rules import (
+    RECEIPT_WHEEL_MARGIN,
+    ScheduledChange,
+    reference_after_switch,
+    wheel_speed_needed_rad_s,
+    why_too_fast,
+)
 from robots.scenario import Scenario
 
 __all__ = ["STATE_PRIORITY", "WAIT_SLICE_S", "RobotNode"]
@@ -56,6 +62,13 @@ _RESUME_TIMEOUT_S = 2.0
 class _LeaderSwitch:
     leader: str
     change: ReferenceChange
+
+
+def _scheduled_changes(scenario: Scenario, robot_id: str) -> frozenset[ScheduledChange]:
+    """``robot_id``'s scheduled changes as the supervisor's commands carry them."""
+    return frozenset((c.at_s, c.duration_s, c.l_m,
+                      None if c.phi_deg is None else math.radians(c.phi_deg))
+                     for c in scenario.commands if c.robot == robot_id)
 
 
 class RobotNode:
@@ -91,7 +104,8 @@ class RobotNode:
         self.inbox = Inbox(robot_id, scenario.effective_min_separation_m(),
                            LinkImpairment.seeded(net.delay_ms, net.jitter_ms, net.loss,
                                                  net.seed, robot_id),
-                           round(scenario.effective_leader_timeout_s() * 1e9), self.clock)
+                           round(scenario.effective_leader_timeout_s() * 1e9), self.clock,
+                           _scheduled_changes(scenario, robot_id))
         p = self.spec.initial_pose
         self.pose: Pose = (float(p[0]), float(p[1]), float(p[2]))
         self.twist = (0.0, 0.0)
@@ -212,12 +226,33 @@ class RobotNode:
         """Apply the commands received since the last tick, and the leader switches due by
         sim time ``t_s``."""
         for cmd in self.inbox.waiting_commands():
+            if (why := self._why_too_fast(cmd)) is not None:
+                self.inbox.reject("command", why)
+                continue
             self._apply(cmd)
         while self._switches and self._switches[0].change.t0_s <= t_s:
             if not self._switch_leader(self._switches[0], t_s):
                 break  # no state from the new leader yet: keep the old one a little longer
             self._switches.pop(0)
             self._unfollow_others()
+
+    def _why_too_fast(self, cmd: FormationCommand) -> str | None:
+        """Why ``cmd``'s blend would need more than this robot's wheels can turn, judged as
+        the supervisor does (``robots.rules.wheel_speed_needed_rad_s``) on this robot's
+        reference and its leader's newest twist (none yet, or lockstep: the blend alone).
+        A command the supervisor sent passes; one put on the key by anyone else must pass
+        too. A leader switch's blend starts from where the robot will be, so only its
+        duration and l* are judged (on receipt)."""
+        if self.reference is None or (cmd.leader is not None and cmd.leader != self.leader_id):
+            return None
+        leader = None if self.leader_id is None else self.inbox.newest(self.leader_id)
+        twist = (0.0, 0.0) if leader is None else (leader.twist.v_mps, leader.twist.omega_rad_s)
+        geometry = self.spec.geometry
+        need = wheel_speed_needed_rad_s(
+            self.reference.at(cmd.start_s),
+            ReferenceChange(cmd.start_s, cmd.duration_s, cmd.l_m, cmd.phi_rad),
+            twist, geometry.wheel_radius_m)
+        return why_too_fast(need, geometry.max_wheel_speed_rad_s, RECEIPT_WHEEL_MARGIN)
 
     def _apply(self, cmd: FormationCommand) -> None:
         if self.reference is None:

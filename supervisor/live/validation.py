@@ -5,7 +5,9 @@ Pure functions over plain values: a requested change (``FollowerChange`` or
 either becomes the ``PlannedChange`` of each follower that carries it out, or raises
 ``RequestRejectedError`` with a reason an operator can act on; nothing half-applied.
 The supervisor process maps the wire's requests to these and the plan back to
-formation commands.
+formation commands. The rules one command is judged by alone (finite values, duration,
+minimum separation, self-lead, the wheel speed of its blend) are ``robots.rules``', which
+every robot applies again to what it receives.
 """
 
 from __future__ import annotations
@@ -23,7 +25,16 @@ from robots.reference import (
     required_speed_mps,
     shortest_duration_s,
 )
-from robots.rules import below_min_separation
+from robots.rules import (
+    MAX_REQUEST_DURATION_S,
+    below_min_separation,
+    wheel_speed_needed_rad_s,
+    why_below_min_separation,
+    why_duration_refused,
+    why_not_finite,
+    why_self_lead,
+    why_too_fast,
+)
 from supervisor.live.shapes import SHAPES, shape_slots
 
 __all__ = [
@@ -39,8 +50,8 @@ __all__ = [
     "required_wheel_speed_rad_s",
 ]
 
-MAX_DURATION_S = 600.0
-"""Longest formation change accepted; anything longer is almost surely a typo."""
+MAX_DURATION_S = MAX_REQUEST_DURATION_S
+"""Longest formation change accepted (``robots.rules.MAX_REQUEST_DURATION_S``)."""
 
 
 class RequestRejectedError(FormationError, ValueError):
@@ -150,8 +161,8 @@ def _shortest_duration_s(
 
 
 def _finite(name: str, value: float | None) -> None:
-    if value is not None and not math.isfinite(value):
-        raise RequestRejectedError(f"{name}: {value!r} is not a finite number")
+    if (why := why_not_finite(name, value)) is not None:
+        raise RequestRejectedError(why)
 
 
 def _check_change(
@@ -174,22 +185,15 @@ def _check_change(
     _finite("duration_s", req.duration_s)
     if req.l_m is None and req.phi_rad is None and req.leader is None:
         raise RequestRejectedError("nothing to change: give l_m, phi and/or leader")
-    if not 0.0 < req.duration_s <= MAX_DURATION_S:
-        raise RequestRejectedError(
-            f"duration_s: {req.duration_s:g} s; expected more than 0 and at most "
-            f"{MAX_DURATION_S:g} s"
-        )
-    if below_min_separation(req.l_m, view.min_separation_m):
-        raise RequestRejectedError(
-            f"l_m: {req.l_m:g} m is below the fleet's min_separation_m of "
-            f"{view.min_separation_m:g} m"
-        )
+    if (why := (why_duration_refused(req.duration_s, MAX_DURATION_S, step_allowed=False)
+                or why_below_min_separation(req.l_m, view.min_separation_m))) is not None:
+        raise RequestRejectedError(why)
     leader = robot.leader if req.leader is None else req.leader
     if req.leader is not None:
         if req.leader not in view.robots:
             raise RequestRejectedError(f"leader {req.leader!r}: no such robot")
-        if req.leader == req.robot:
-            raise RequestRejectedError(f"leader {req.leader!r}: a robot cannot lead itself")
+        if (why := why_self_lead(req.robot, req.leader)) is not None:
+            raise RequestRejectedError(why)
         walk: str | None = req.leader if check_cycle else None
         while walk is not None:
             if walk == req.robot:
@@ -224,16 +228,12 @@ def _check_change(
         before = (robot.schedule.at(start_s) if robot.schedule is not None
                   else FormationReference.constant(*start))
         change = ReferenceChange(start_s, req.duration_s, req.l_m, req.phi_rad)
-    after = before.changed(start_s, req.duration_s, change.l_m, change.phi_rad)
-    need = required_speed_mps(after, [lead_twist], start_s) / robot.wheel_radius_m
-    if need > WHEEL_MARGIN * robot.max_wheel_speed_rad_s:
+    need = wheel_speed_needed_rad_s(before, change, lead_twist, robot.wheel_radius_m)
+    if (why := why_too_fast(need, robot.max_wheel_speed_rad_s, WHEEL_MARGIN)) is not None:
         shortest = _shortest_duration_s(lead_twist, before, change, robot)
         hint = (f"; a duration_s of at least {shortest:g} s would do"
                 if shortest is not None else "")
-        raise RequestRejectedError(
-            f"robot {req.robot!r}: the change needs about {need:.0f} rad/s at the wheels, above "
-            f"{WHEEL_MARGIN:.0%} of the {robot.max_wheel_speed_rad_s:g} rad/s limit{hint}"
-        )
+        raise RequestRejectedError(f"robot {req.robot!r}: {why}{hint}")
     return robot, leader, start, target
 
 
