@@ -24,7 +24,15 @@ from bus.access import (
     access_control,
     write_secure_configs,
 )
-from bus.keys import command_key, settle_key
+from bus.keys import (
+    command_key,
+    scenario_key,
+    settle_key,
+    start_key,
+    state_key,
+    status_key,
+    tick_key,
+)
 from bus.session import client_config, insecure_endpoint_reason, settle
 from fleet_helpers import free_endpoint
 from supervisor.cli import main
@@ -236,3 +244,42 @@ def test_a_copied_id_without_its_password_is_refused_and_with_another_password_i
             assert arrived.wait(10.0), "the supervisor's command never arrived"
         sub.undeclare()
     assert received == [COMMAND]
+
+
+@pytest.mark.fleet
+def test_only_the_supervisor_may_command_run_the_clock_or_publish_the_scenario(
+    secure_router: tuple[str, FleetIdentities, dict[str, Path]],
+) -> None:
+    # The operator and a robot connect with their own, genuine credentials: authenticated,
+    # but neither may put on the supervisor's keys.
+    endpoint, _ids, written = secure_router
+    supervisor_keys = [command_key(FLEET, "r1"), start_key(FLEET), tick_key(FLEET),
+                       scenario_key(FLEET)]
+    own_state = b'{"the": "robot r1 says"}'
+    received: list[tuple[str, bytes]] = []
+    arrived = threading.Event()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        received.append((str(sample.key_expr), sample.payload.to_bytes()))
+        if sample.payload.to_bytes() == COMMAND:
+            arrived.set()
+
+    with zenoh.open(_client(endpoint, config=written["recorder"], wait=True)) as recorder:
+        sub = recorder.declare_subscriber(f"formation/{FLEET}/**", on_sample)
+        assert settle(recorder, settle_key(FLEET), timeout_s=10.0)
+        with zenoh.open(_client(endpoint, config=written["operator"], wait=True)) as operator:
+            for key in supervisor_keys:
+                operator.put(key, FORGED)
+            # A query travels behind the puts on the same link: a round trip through the
+            # router after them (the operator may not ask about liveliness).
+            list(operator.get(status_key(FLEET), timeout=2.0))
+        with zenoh.open(_client(endpoint, config=written["robot-r1"], wait=True)) as robot:
+            for key in supervisor_keys:
+                robot.put(key, FORGED)
+            robot.put(state_key(FLEET, "r1"), own_state)  # its own key: delivered
+            assert settle(robot, settle_key(FLEET), timeout_s=10.0)
+        with zenoh.open(_client(endpoint, config=written["supervisor"], wait=True)) as supervisor:
+            supervisor.put(command_key(FLEET, "r1"), COMMAND)
+            assert arrived.wait(10.0), "the supervisor's command never arrived"
+        sub.undeclare()
+    assert received == [(state_key(FLEET, "r1"), own_state), (command_key(FLEET, "r1"), COMMAND)]
