@@ -1,5 +1,7 @@
 """A log served to Foxglove: its channels, and the playback bar driving it (seek, play,
-pause, the end), through a real WebSocket client speaking the app's protocol."""
+pause, the end), through a real WebSocket client speaking the app's protocol; and what it
+refuses as ``formation replay`` to zenoh does (a zstd bomb, a wildcard or empty-segment
+topic, republishing onto a fleet that runs)."""
 
 from __future__ import annotations
 
@@ -12,15 +14,19 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
+from hostile_logs import write_bomb, write_odd_channels
 
 from bus.foxglove import FRAME_TRANSFORM, SCENE_UPDATE, scene_topic, transform_topic
-from bus.keys import state_key
+from bus.keys import alive_key, state_key
 from bus.messages import RobotState, decode
 from bus.recording import LogReader
-from fleet_helpers import formation, free_endpoint
+from bus.session import client_config
+from fleet_helpers import formation, free_endpoint, wait_alive
 from foxglove_client import FoxgloveClient
 from robots.scenario import Scenario
 from robots.simulation import simulate
+from supervisor.cli import main
 from supervisor.offline.playback import Playback
 from supervisor.offline.simulation_log import write_trace
 
@@ -206,3 +212,62 @@ def test_replay_to_foxglove_with_a_bad_option_address_or_port_is_one_line_and_ex
             assert len(lines) == 1 and lines[0].startswith("formation replay: ") \
                 and says in lines[0], result.stderr
 
+
+
+def test_replay_to_foxglove_refuses_a_zstd_bomb_in_one_line_before_serving(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    bomb = tmp_path / "bomb.mcap"
+    write_bomb(bomb)  # a GiB of zeros in one chunk of ~33 KB
+    code = main(["replay", str(bomb), "--foxglove", "127.0.0.1:0", "--serve-only"])
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert code == 2
+    assert len(lines) == 1 and lines[0].startswith("formation replay: "), captured.err
+    assert "states 1,073,741,855 bytes" in lines[0] and "formation repair" in lines[0]
+    assert "serving" not in captured.out
+
+
+@pytest.mark.fleet
+@pytest.mark.parametrize(("odd", "topic"), [("wildcard", "formation/*/robot/*/command"),
+                                            ("empty-segment", "a//b")])
+def test_a_topic_that_is_no_concrete_key_is_neither_served_nor_republished_but_warned_of(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], odd: str, topic: str,
+) -> None:
+    log = tmp_path / f"{odd}.mcap"
+    write_odd_channels(log, odd, states=50)
+    published: list[str] = []
+    playback = Playback.of_log(log, "127.0.0.1:0", publish=lambda k, _d: published.append(k))
+    try:
+        warning = capsys.readouterr().err.strip().splitlines()
+        assert len(warning) == 1, warning
+        assert warning[0].startswith(f"warning: skipped 50 messages on topic {topic!r}: ")
+        assert warning[0].endswith("not a concrete key")
+        with FoxgloveClient(playback.url) as client:
+            client.channel_id(state_key("f", "leader"))  # the good channel is served
+            client.control(play=True, speed=100.0)
+            client.wait_for(lambda: len(published) == 50, 20.0, "every good state played")
+            with client.changed:
+                advertised = {ch["topic"] for ch in client.channels.values()}
+    finally:
+        playback.stop()
+    assert set(published) == {state_key("f", "leader")}
+    assert topic not in advertised
+
+
+@pytest.mark.fleet
+def test_replay_to_foxglove_refuses_to_republish_onto_a_fleet_that_runs(
+    log: Path, router: str,
+) -> None:
+    with zenoh.open(client_config(router)) as session:
+        token = session.liveliness().declare_token(alive_key(FLEET, "supervisor", "supervisor"))
+        wait_alive(session, alive_key(FLEET, "supervisor", "supervisor"))
+        result = formation("replay", str(log), "--foxglove", "127.0.0.1:0", "--connect", router,
+                           timeout_s=60)
+        token.undeclare()
+    # The SDK logs its server's start and stop at INFO; the replay says one line of its own.
+    said = [line for line in result.stderr.splitlines() if not _LOG_LINE.match(line)]
+    assert result.returncode == 1, result
+    assert len(said) == 1 and said[0].startswith(
+        f"formation replay: refused: fleet {FLEET!r} (supervisor alive) is running on this "
+        "router"), result.stderr

@@ -6,6 +6,13 @@ state also as ``bus.foxglove``'s frame transform, scene update and latency, all 
 log's times. A seek jumps to the instant asked for and shows the fleet as it was then:
 each robot's newest state at or before it (with the trail of the seconds before), then
 playback goes on from there. Only messages played forward are republished on zenoh.
+
+It refuses what ``formation replay`` to zenoh refuses: a chunk that would inflate past
+its bound (``bus.recording.chunks``) is one line, exit 2; a topic with a wildcard or an
+empty segment is neither served nor republished, with a warning; republishing onto a
+fleet that is running is refused unless asked for (``into_live``); keys and publishers
+are bounded as ``supervisor.offline.republish`` says. SIGINT/SIGTERM ends it while the
+file is read too.
 """
 
 from __future__ import annotations
@@ -20,7 +27,6 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
-import zenoh
 from foxglove.websocket import (
     PlaybackCommand,
     PlaybackControlRequest,
@@ -51,14 +57,25 @@ from bus.recording.replay import ReplayError, ReplayPlan
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.errors import LogError
 from robots.scenario import RobotDefaults, Scenario
+from supervisor.offline.republish import (
+    EXIT_INTERRUPTED,
+    EXIT_REFUSED,
+    Sender,
+    live_refusal,
+    target_fleets,
+)
 
-__all__ = ["Playback", "run_playback"]
+__all__ = ["Playback", "ReadInterruptedError", "run_playback"]
 
 log = logging.getLogger("formation.playback")
 
 TIME_EVERY_NS = 50_000_000
 """While playing, the app's clock is moved at most this often (ns of log time)."""
 _STATE_SCHEMA = schema_name(RobotState)
+
+
+class ReadInterruptedError(Exception):
+    """SIGINT/SIGTERM came while the recording was being read (``Playback.of_log``)."""
 
 
 class Playback:
@@ -79,6 +96,7 @@ class Playback:
     ) -> None:
         if not plan.messages:
             raise ReplayError("nothing to serve: no message matches")
+        self.plan = plan
         self._msgs: list[LoggedMessage] = plan.messages
         self._keys = [plan.key_for(m.topic) for m in plan.messages]
         self._times = [m.log_time_ns for m in plan.messages]
@@ -122,19 +140,31 @@ class Playback:
         cls, log_path: Path, address: str, *, topics: Sequence[str] = (),
         start_offset_s: float = 0.0, fleet: str | None = None, loop: bool = False,
         publish: Callable[[str, bytes], None] | None = None,
+        shutdown: ShutdownFlag | None = None,
     ) -> Playback:
         """The playback of ``log_path`` (what ``formation replay --foxglove`` serves);
         ``topics``, ``start_offset_s`` and ``fleet`` as ``ReplayPlan.build`` takes them.
-        Raises ``LogError`` for a file that is not a recording, ``ReplayError`` when no
-        message matches; a file cut short is served up to its last complete chunk, with
-        a warning on stderr."""
+        Raises ``ReadInterruptedError`` as soon as ``shutdown`` is requested while the
+        file is read.
+
+        Raises ``LogError`` for a file that is not a recording or holds a chunk that would
+        inflate past its bound, ``ReplayError`` when no message matches; a file cut short
+        is served up to its last complete chunk, with a warning on stderr, and so is each
+        topic left out as no key to publish on (``ReplayPlan.warnings``)."""
         reader = LogReader(log_path)
-        messages = list(reader.messages())
+        messages = []
+        for m in reader.messages():
+            if shutdown is not None and shutdown.requested:
+                raise ReadInterruptedError
+            messages.append(m)
+        reader.check_not_refused()
         if reader.truncated:
             print(f"warning: {log_path} was cut short ({reader.problem}); serving its "
                   f"{len(messages)} complete messages", file=sys.stderr)
         plan = ReplayPlan.build(messages, topics=topics, start_offset_s=start_offset_s,
                                 fleet=fleet)
+        for line in plan.warnings():
+            print(line, file=sys.stderr)
         schemas = {s.name: bytes(s.data) for s in reader.schemas.values()}
         return cls(plan, address, schemas=schemas,
                    geometry=scenario_geometry(_scenario_of(reader, messages)), loop=loop,
@@ -303,45 +333,44 @@ def _scenario_of(reader: LogReader, messages: Sequence[LoggedMessage]) -> Scenar
 
 
 class _Republisher:
-    """Puts what is played on zenoh, once ``session`` is open (until then the playback
-    is paused at the start, or played with nothing to put it on)."""
+    """Puts what is played on zenoh through ``sender``, once the session is open (until
+    then the playback is paused at the start, or played with nothing to put it on)."""
 
     def __init__(self) -> None:
-        self.session: zenoh.Session | None = None
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self.sender: Sender | None = None
 
     def put(self, key: str, data: bytes) -> None:
-        if self.session is None:
-            return
-        pub = self._publishers.get(key)
-        if pub is None:
-            pub = self._publishers[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE)
-        pub.put(data)
+        sender = self.sender
+        if sender is not None:
+            sender(key, data)
 
     def close(self) -> None:
-        for pub in self._publishers.values():
-            pub.undeclare()
-        self._publishers.clear()
-        self.session = None
+        self.sender = None
 
 
 def run_playback(
     log_path: Path, address: str, *, rate: float, loop: bool, topics: Sequence[str],
     start_offset_s: float, fleet: str | None, connect: str, zenoh_config: Path | None,
-    serve_only: bool,
+    serve_only: bool, into_live: bool = False,
 ) -> int:
-    """Serve ``log_path`` on ``address`` until SIGINT/SIGTERM (exit 0); with
-    ``serve_only`` False, every message played is also republished on zenoh."""
+    """Serve ``log_path`` on ``address`` until SIGINT/SIGTERM (exit 0; 130 if it came
+    while the file was read); with ``serve_only`` False, every message played is also
+    republished on zenoh, unless a fleet it would publish onto is running and
+    ``into_live`` is False (refused, exit 1)."""
     if rate != 1.0:
         raise ReplayError(f"--rate {rate!r}: with --foxglove the playback bar sets the "
                           "speed; leave --rate out")
     shutdown = ShutdownFlag()
     republisher = None if serve_only else _Republisher()
-    playback = Playback.of_log(log_path, address, topics=topics, start_offset_s=start_offset_s,
-                               fleet=fleet, loop=loop,
-                               publish=None if republisher is None else republisher.put)
+    sender: Sender | None = None
+    try:
+        playback = Playback.of_log(
+            log_path, address, topics=topics, start_offset_s=start_offset_s, fleet=fleet,
+            loop=loop, publish=None if republisher is None else republisher.put,
+            shutdown=shutdown)
+    except ReadInterruptedError:
+        print(f"formation replay: interrupted while reading {log_path}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     with contextlib.ExitStack() as stack:
         stack.callback(playback.stop)
         span_s = (playback.range_ns[1] - playback.range_ns[0]) / 1e9
@@ -354,11 +383,18 @@ def run_playback(
             session = stack.enter_context(open_session(
                 client_config(connect, extra_config=zenoh_config), shutdown,
                 settle_on=settle_on))
+            if not into_live and (why := live_refusal(session, target_fleets(playback.plan))):
+                print(f"formation replay: refused: {why}", file=sys.stderr)
+                return EXIT_REFUSED
+            # Undeclared after the player stopped, before the session settles and closes.
+            declarations = stack.enter_context(contextlib.ExitStack())
             stack.callback(republisher.close)
-            republisher.session = session
+            sender = republisher.sender = Sender(session, declarations)
             stack.callback(playback.stop)  # before the publishers and the session go
         while not shutdown.wait(1.0):
             pass
+    if sender is not None and (skipped := sender.skipped_line()) is not None:
+        print(skipped, file=sys.stderr)
     if playback.stuck:  # see FoxgloveServer.stop: exit handlers would wait on the SDK too
         sys.stdout.flush()
         os._exit(0)

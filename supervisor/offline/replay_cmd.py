@@ -4,11 +4,9 @@ A replay onto the keys of a fleet that is running (a supervisor or robot of it a
 the router) would mix old states into the live ones, and into the live recording: it is
 refused unless asked for with ``into_live``.
 
-A file cannot make it slow or deaf: the first ``MAX_PUBLISHERS`` keys get a declared
-publisher and every other key goes out with a plain put (zenoh's declarations grow
-quadratically: 65,535 of them took 15 minutes); a key longer than ``MAX_KEY_BYTES`` or
-that zenoh refuses is skipped and counted; and SIGINT/SIGTERM ends it between two
-messages, whether paced or not, and while the file is read.
+A file cannot make it slow or deaf: keys and publishers are bounded as
+``supervisor.offline.republish`` says, and SIGINT/SIGTERM ends it between two messages,
+whether paced or not, and while the file is read.
 """
 
 from __future__ import annotations
@@ -23,80 +21,39 @@ import numpy as np
 import zenoh
 
 from bus.keys import parse_key, settle_key
-from bus.presence import running_fleets
 from bus.recording import LoggedMessage, LogReader
 from bus.recording.replay import ReplayError, ReplayPlan, replay
 from bus.session import ShutdownFlag, client_config, open_session
 from supervisor.offline.progress import Progress
+from supervisor.offline.republish import (
+    EXIT_INTERRUPTED,
+    EXIT_REFUSED,
+    MAX_KEY_BYTES,
+    MAX_PUBLISHERS,
+    Sender,
+    live_refusal,
+    target_fleets,
+)
 
-__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS", "run_replay",
-           "target_fleets"]
-
-EXIT_INTERRUPTED = 130
-"""SIGINT/SIGTERM ended the replay (128 + SIGINT)."""
-EXIT_REFUSED = 1
-"""The replay was refused: its target fleet is running."""
-MAX_PUBLISHERS = 256
-"""Keys that get a declared publisher (a fleet's own keys fit many times over)."""
-MAX_KEY_BYTES = 1024
-"""The longest key replayed: a key thousands of levels deep costs zenoh gigabytes."""
-
+__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS", "live_refusal",
+           "run_replay", "target_fleets"]
 
 class _ShutdownRequestedError(Exception):
     """SIGINT/SIGTERM came while messages were being read or sent."""
 
 
-class _Sender:
-    """Puts messages on ``session``: a declared publisher for each of the first
-    ``MAX_PUBLISHERS`` keys, a plain put for the rest; keys that cannot be put are
-    skipped and counted. Raises ``_ShutdownRequestedError`` once ``shutdown`` is requested."""
+class _Sender(Sender):
+    """A ``Sender`` that raises ``_ShutdownRequestedError`` once ``shutdown`` is requested."""
 
     def __init__(self, session: zenoh.Session, declarations: ExitStack,
                  shutdown: ShutdownFlag) -> None:
-        self._session = session
-        self._declarations = declarations
+        super().__init__(session, declarations)
         self._shutdown = shutdown
-        self._publishers: dict[str, zenoh.Publisher] = {}
-        self._refused: set[str] = set()
-        self.sent = 0
-        self.too_long = 0
-        """Messages skipped because their key is longer than ``MAX_KEY_BYTES``."""
-        self.refused = 0
-        """Messages skipped because zenoh refuses their key (``a//b``, a bad character)."""
 
     def __call__(self, key: str, data: bytes) -> None:
         if self._shutdown.requested:
             raise _ShutdownRequestedError
-        if key in self._refused:
-            self.refused += 1
-            return
-        if len(key.encode("utf-8", "surrogatepass")) > MAX_KEY_BYTES:
-            self.too_long += 1
-            return
-        try:
-            pub = self._publishers.get(key)
-            if pub is None and len(self._publishers) < MAX_PUBLISHERS:
-                pub = self._publishers[key] = self._declarations.enter_context(
-                    self._session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.BLOCK,
-                        reliability=zenoh.Reliability.RELIABLE))
-            if pub is not None:
-                pub.put(data)
-            else:
-                self._session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
-            self.sent += 1
-        except (zenoh.ZError, UnicodeEncodeError):
-            self._refused.add(key)
-            self.refused += 1
-
-    def skipped_line(self) -> str | None:
-        """The warning for what was skipped, or None."""
-        parts = []
-        if self.refused:
-            parts.append(f"{self.refused:,} on {len(self._refused):,} keys zenoh refuses")
-        if self.too_long:
-            parts.append(f"{self.too_long:,} on keys longer than {MAX_KEY_BYTES:,} bytes")
-        return f"warning: skipped {' and '.join(parts)}" if parts else None
+        super().__call__(key, data)
 
 
 def _read_all(reader: LogReader, shutdown: ShutdownFlag) -> list[LoggedMessage]:
@@ -106,30 +63,6 @@ def _read_all(reader: LogReader, shutdown: ShutdownFlag) -> list[LoggedMessage]:
             raise _ShutdownRequestedError
         messages.append(m)
     return messages
-
-
-def target_fleets(plan: ReplayPlan) -> list[str]:
-    """The fleets whose keys the replay publishes on, sorted."""
-    fleets = set()
-    for m in plan.messages:
-        info = parse_key(plan.key_for(m.topic))
-        if info is not None:
-            fleets.add(info.fleet)
-    return sorted(fleets)
-
-
-def _live_refusal(session: zenoh.Session, fleets: Sequence[str]) -> str | None:
-    """Why the replay must not go on (a target fleet runs), or None."""
-    running = {}
-    for fleet in fleets:
-        running.update(running_fleets(session, fleet))
-    if not running:
-        return None
-    named = ", ".join(f"{f!r} ({', '.join(sorted(roles))} alive)"
-                      for f, roles in sorted(running.items()))
-    return (f"fleet {named} is running on this router: the replay would publish onto its "
-            "live keys (and into its recording); replay onto another fleet name with "
-            "--fleet NAME, or add --into-live to do it anyway")
 
 
 def _settle_key_for(plan: ReplayPlan) -> str:
@@ -151,7 +84,8 @@ def run_replay(
 
         return run_playback(log_path, foxglove, rate=rate, loop=loop, topics=topics,
                             start_offset_s=start_offset_s, fleet=fleet, connect=connect,
-                            zenoh_config=zenoh_config, serve_only=serve_only)
+                            zenoh_config=zenoh_config, serve_only=serve_only,
+                            into_live=into_live)
     if serve_only:
         raise ReplayError("--serve-only: it goes with --foxglove (without it there is "
                           "nothing but zenoh to replay to)")
@@ -182,7 +116,7 @@ def run_replay(
     # The publishers are undeclared before the session settles and closes.
     with (open_session(config, shutdown, settle_on=_settle_key_for(plan)) as session,
           ExitStack() as declarations):
-        if not into_live and (why := _live_refusal(session, target_fleets(plan))):
+        if not into_live and (why := live_refusal(session, target_fleets(plan))):
             print(f"formation replay: refused: {why}", file=sys.stderr)
             return EXIT_REFUSED
         print(f"replaying {len(plan.messages):,} messages spanning {span_s:.2f} s {pace}"
