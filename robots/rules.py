@@ -50,6 +50,7 @@ __all__ = [
     "reference_after_switch",
     "supersedes",
     "wheel_speed_needed_rad_s",
+    "wheel_speed_of_rad_s",
     "why_below_min_separation",
     "why_command_refused",
     "why_duration_refused",
@@ -244,16 +245,25 @@ def why_self_lead(robot_id: str, leader: str | None) -> str | None:
     return None
 
 
+def wheel_speed_of_rad_s(
+    reference: FormationReference, from_s: float, leader_twist: tuple[float, float],
+    wheel_radius_m: float,
+) -> float:
+    """Estimated peak wheel speed (rad/s) of a follower on ``reference`` from sim time
+    ``from_s`` on, its leader driving ``leader_twist`` = ``(v_mps, omega_rad_s)``
+    (``robots.reference.required_speed_mps``). A step has no rates: only the leader's
+    motion at the new l* counts for it."""
+    return required_speed_mps(reference, [leader_twist], from_s) / wheel_radius_m
+
+
 def wheel_speed_needed_rad_s(
     before: FormationReference, change: ReferenceChange, leader_twist: tuple[float, float],
     wheel_radius_m: float,
 ) -> float:
-    """Estimated peak wheel speed (rad/s) of a follower whose reference is ``before`` when
-    ``change`` is applied to it, its leader driving ``leader_twist`` = ``(v_mps,
-    omega_rad_s)`` (``robots.reference.required_speed_mps``, from the change's start on);
-    infinite for a step of a value (a blend of 0 s)."""
+    """``wheel_speed_of_rad_s`` of a follower whose reference is ``before`` once ``change``
+    is applied to it, from the change's start on."""
     after = before.changed(change.t0_s, change.duration_s, change.l_m, change.phi_rad)
-    return required_speed_mps(after, [leader_twist], change.t0_s) / wheel_radius_m
+    return wheel_speed_of_rad_s(after, change.t0_s, leader_twist, wheel_radius_m)
 
 
 def why_too_fast(need_rad_s: float, max_wheel_speed_rad_s: float, margin: float) -> str | None:

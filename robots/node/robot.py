@@ -42,6 +42,7 @@ from robots.rules import (
     ScheduledChange,
     reference_after_switch,
     wheel_speed_needed_rad_s,
+    wheel_speed_of_rad_s,
     why_too_fast,
 )
 from robots.scenario import Scenario
@@ -241,8 +242,8 @@ class RobotNode:
         the supervisor does (``robots.rules.wheel_speed_needed_rad_s``) on this robot's
         reference and its leader's newest twist (none yet, or lockstep: the blend alone).
         A command the supervisor sent passes; one put on the key by anyone else must pass
-        too. A leader switch's blend starts from where the robot will be, so only its
-        duration and l* are judged (on receipt)."""
+        too. A leader switch's blend starts from where the robot will be, so it is judged
+        when it happens (``_switch_leader``)."""
         if self.reference is None or (cmd.leader is not None and cmd.leader != self.leader_id):
             return None
         leader = None if self.leader_id is None else self.inbox.newest(self.leader_id)
@@ -267,14 +268,25 @@ class RobotNode:
             self.reference = self.reference.with_change(change)
 
     def _switch_leader(self, switch: _LeaderSwitch, t_s: float) -> bool:
-        """Take the new leader (``robots.rules.reference_after_switch``); False while there
-        is no state of it yet."""
+        """Take the new leader (``robots.rules.reference_after_switch``) unless the blend
+        from where the robot is would need more than its wheels can turn (then the switch
+        is refused and counted, and the robot keeps its leader); False while there is no
+        state of it yet."""
         state = self.inbox.newest(switch.leader)
         if state is None or self.reference is None:
             return False
-        self.reference = reference_after_switch(self.pose, state.leader_sample(),
-                                                self.spec.lookahead_m, self.reference,
-                                                switch.change, t_s, twist=self.twist)
+        reference = reference_after_switch(self.pose, state.leader_sample(),
+                                           self.spec.lookahead_m, self.reference,
+                                           switch.change, t_s, twist=self.twist)
+        geometry = self.spec.geometry
+        need = wheel_speed_of_rad_s(reference.at(t_s), t_s,
+                                    (state.twist.v_mps, state.twist.omega_rad_s),
+                                    geometry.wheel_radius_m)
+        if (why := why_too_fast(need, geometry.max_wheel_speed_rad_s,
+                                RECEIPT_WHEEL_MARGIN)) is not None:
+            self.inbox.reject("command", f"the switch to leader {switch.leader!r}: {why}")
+            return True  # done with: the robot keeps its leader and its reference
+        self.reference = reference
         log.info("now following %s (was %s)", switch.leader, self.leader_id)
         self.leader_id = switch.leader
         return True
