@@ -83,15 +83,39 @@ def _leader(inbox: Inbox, state: RobotState, key: str | None = None) -> int:
 
 @pytest.mark.parametrize(
     "command",
-    [_command(robot_id="other"), _command(leader="follower"), _command(l_m=0.19)],
+    [_command(robot_id="other"), _command(leader="follower"), _command(l_m=0.19),
+     _command(duration_s=0.0, l_m=3.0), _command(duration_s=601.0)],
     ids=["addressed to another robot", "making the robot lead itself",
-         "below the minimum separation"],
+         "below the minimum separation", "a step no scenario scheduled",
+         "longer than an operator may ask"],
 )
 def test_a_command_the_robot_must_not_follow_is_rejected(command: FormationCommand) -> None:
     inbox = _inbox()
     inbox.on_command(_sample(command, command_key(FLEET, "follower")))
     assert inbox.rejected == 1
     assert list(inbox.waiting_commands()) == []
+
+
+@pytest.mark.parametrize(
+    "key", [f"formation/{FLEET}/robot/*/command", f"formation/{FLEET}/robot/other/command",
+            f"formation/{FLEET}/robot/follower/state"],
+    ids=["a pattern", "another robot's command key", "a state key"])
+def test_a_command_counts_only_on_the_robot_s_own_command_key(key: str) -> None:
+    inbox = _inbox()
+    inbox.on_command(_sample(_command(), key))
+    assert inbox.rejected == 1
+    assert list(inbox.waiting_commands()) == []
+
+
+def test_a_step_the_scenario_scheduled_is_taken_and_only_as_scheduled() -> None:
+    inbox = Inbox("follower", MIN_SEPARATION_M, LinkImpairment(0.0, 0.0, 0.0,
+                  np.random.default_rng(0)), scheduled=frozenset({(1.0, 0.0, 0.4, 1.5)}))
+    step = _command(duration_s=0.0)  # start_s 1.0, l_m 0.4, phi_rad 1.5: as scheduled
+    inbox.on_command(_sample(step, command_key(FLEET, "follower")))
+    inbox.on_command(_sample(_command(duration_s=0.0, l_m=0.5),
+                             command_key(FLEET, "follower")))
+    assert inbox.rejected == 1
+    assert list(inbox.waiting_commands()) == [step]
 
 
 def test_valid_commands_wait_in_arrival_order_until_taken() -> None:
