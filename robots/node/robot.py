@@ -38,7 +38,14 @@ from robots.node.feeds import LeaderFeeds
 from robots.node.inbox import Inbox
 from robots.plant import step_pose
 from robots.reference import ReferenceChange, ReferenceSchedule
-from robots.rules import reference_after_switch
+from robots.rules import (
+    RECEIPT_WHEEL_MARGIN,
+    ScheduledChange,
+    reference_after_switch,
+    wheel_speed_needed_rad_s,
+    wheel_speed_of_rad_s,
+    why_too_fast,
+)
 from robots.scenario import LOCKSTEP_WINDOW_TICKS, Scenario
 
 __all__ = ["STATE_PRIORITY", "WAIT_SLICE_S", "RobotNode"]
@@ -57,6 +64,13 @@ _RESUME_TIMEOUT_S = 2.0
 class _LeaderSwitch:
     leader: str
     change: ReferenceChange
+
+
+def _scheduled_changes(scenario: Scenario, robot_id: str) -> frozenset[ScheduledChange]:
+    """``robot_id``'s scheduled changes as the supervisor's commands carry them."""
+    return frozenset((c.at_s, c.duration_s, c.l_m,
+                      None if c.phi_deg is None else math.radians(c.phi_deg))
+                     for c in scenario.commands if c.robot == robot_id)
 
 
 class RobotNode:
@@ -92,7 +106,8 @@ class RobotNode:
         self.inbox = Inbox(robot_id, scenario.effective_min_separation_m(),
                            LinkImpairment.seeded(net.delay_ms, net.jitter_ms, net.loss,
                                                  net.seed, robot_id),
-                           round(scenario.effective_leader_timeout_s() * 1e9), self.clock)
+                           round(scenario.effective_leader_timeout_s() * 1e9), self.clock,
+                           _scheduled_changes(scenario, robot_id))
         p = self.spec.initial_pose
         self.pose: Pose = (float(p[0]), float(p[1]), float(p[2]))
         self.twist = (0.0, 0.0)
@@ -215,12 +230,33 @@ class RobotNode:
         """Apply the commands received since the last tick, and the leader switches due by
         sim time ``t_s``."""
         for cmd in self.inbox.waiting_commands():
+            if (why := self._why_too_fast(cmd)) is not None:
+                self.inbox.reject("command", why)
+                continue
             self._apply(cmd)
         while self._switches and self._switches[0].change.t0_s <= t_s:
             if not self._switch_leader(self._switches[0], t_s):
                 break  # no state from the new leader yet: keep the old one a little longer
             self._switches.pop(0)
             self._unfollow_others()
+
+    def _why_too_fast(self, cmd: FormationCommand) -> str | None:
+        """Why ``cmd``'s blend would need more than this robot's wheels can turn, judged as
+        the supervisor does (``robots.rules.wheel_speed_needed_rad_s``) on this robot's
+        reference and its leader's newest twist (none yet, or lockstep: the blend alone).
+        A command the supervisor sent passes; one put on the key by anyone else must pass
+        too. A leader switch's blend starts from where the robot will be, so it is judged
+        when it happens (``_switch_leader``)."""
+        if self.reference is None or (cmd.leader is not None and cmd.leader != self.leader_id):
+            return None
+        leader = None if self.leader_id is None else self.inbox.newest(self.leader_id)
+        twist = (0.0, 0.0) if leader is None else (leader.twist.v_mps, leader.twist.omega_rad_s)
+        geometry = self.spec.geometry
+        need = wheel_speed_needed_rad_s(
+            self.reference.at(cmd.start_s),
+            ReferenceChange(cmd.start_s, cmd.duration_s, cmd.l_m, cmd.phi_rad),
+            twist, geometry.wheel_radius_m)
+        return why_too_fast(need, geometry.max_wheel_speed_rad_s, RECEIPT_WHEEL_MARGIN)
 
     def _apply(self, cmd: FormationCommand) -> None:
         if self.reference is None:
@@ -235,14 +271,25 @@ class RobotNode:
             self.reference = self.reference.with_change(change)
 
     def _switch_leader(self, switch: _LeaderSwitch, t_s: float) -> bool:
-        """Take the new leader (``robots.rules.reference_after_switch``); False while there
-        is no state of it yet."""
+        """Take the new leader (``robots.rules.reference_after_switch``) unless the blend
+        from where the robot is would need more than its wheels can turn (then the switch
+        is refused and counted, and the robot keeps its leader); False while there is no
+        state of it yet."""
         state = self.inbox.newest(switch.leader)
         if state is None or self.reference is None:
             return False
-        self.reference = reference_after_switch(self.pose, state.leader_sample(),
-                                                self.spec.lookahead_m, self.reference,
-                                                switch.change, t_s, twist=self.twist)
+        reference = reference_after_switch(self.pose, state.leader_sample(),
+                                           self.spec.lookahead_m, self.reference,
+                                           switch.change, t_s, twist=self.twist)
+        geometry = self.spec.geometry
+        need = wheel_speed_of_rad_s(reference.at(t_s), t_s,
+                                    (state.twist.v_mps, state.twist.omega_rad_s),
+                                    geometry.wheel_radius_m)
+        if (why := why_too_fast(need, geometry.max_wheel_speed_rad_s,
+                                RECEIPT_WHEEL_MARGIN)) is not None:
+            self.inbox.reject("command", f"the switch to leader {switch.leader!r}: {why}")
+            return True  # done with: the robot keeps its leader and its reference
+        self.reference = reference
         log.info("now following %s (was %s)", switch.leader, self.leader_id)
         self.leader_id = switch.leader
         return True
