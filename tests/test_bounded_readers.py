@@ -185,7 +185,10 @@ def test_65535_channels_export_ends_in_one_line_naming_the_channel_limit(
     assert last.startswith("formation export: the export needs more than the 65,535 channels")
     assert "Traceback" not in ended.stderr and not out.exists()
     assert not list(tmp_path.glob("*.part"))
-    assert ended.seconds < 60.0, ended  # measured 12.6 s: linear, 0.2 ms a message
+    # Refused from the file's summary before any pass (a pass over it took 12.6 s here,
+    # linear, 0.2 ms a message; the bound only catches a read gone quadratic again).
+    assert ended.seconds < 60.0, ended
+    assert "the log declares 65,535" in last
 
 
 @pytest.mark.fleet

@@ -211,6 +211,19 @@ class LogReader:
             return None
         return None
 
+    def declared_topics(self) -> list[str] | None:
+        """The topic of every channel the file's summary declares, without reading a
+        message (a command can refuse a file it cannot handle before a pass over it);
+        None for a file without a readable summary."""
+        try:
+            with self.path.open("rb") as f:
+                summary = make_reader(f).get_summary()
+        except _SUMMARY_ERRORS:
+            return None
+        if summary is None:
+            return None
+        return [channel.topic for channel in summary.channels.values()]
+
     def scenario(self) -> tuple[str, Scenario] | None:
         """(fleet, scenario) from the metadata record, once ``messages()`` has been read."""
         meta = self.metadata.get(SCENARIO_METADATA)

@@ -131,6 +131,20 @@ class _Export:
         self._copier.copy_rest()
 
 
+def _check_room(reader: LogReader) -> None:
+    """Refuse at once a log whose summary already declares more channels than the export
+    can hold with its Foxglove channels (the pass itself checks every file as it goes)."""
+    topics = reader.declared_topics()
+    if topics is None:
+        return
+    fleets = {info.fleet for topic in topics
+              if (info := parse_key(topic)) is not None and info.kind == "state"}
+    if len(topics) + 2 * len(fleets) > MAX_CHANNELS:
+        raise LogError(f"the export needs more than the {MAX_CHANNELS:,} channels an MCAP "
+                       f"file can hold (the log declares {len(topics):,}, plus 2 Foxglove "
+                       f"channels for each of its {len(fleets):,} fleets)")
+
+
 def run_export(log_path: Path, foxglove_out: Path) -> int:
     """Write ``foxglove_out``: ``log_path`` copied unchanged plus Foxglove 3D messages.
 
@@ -141,6 +155,7 @@ def run_export(log_path: Path, foxglove_out: Path) -> int:
     if foxglove_out.resolve() == log_path.resolve():
         raise LogError(f"{foxglove_out}: the export would overwrite its input; "
                        "expected a different output path")
+    _check_room(reader)
     scenario = _stored_scenario(log_path)
     if scenario is None:
         print(f"warning: {log_path} holds no scenario; drawing robots with the default "

@@ -118,7 +118,10 @@ def topic_report(series: TopicSeries) -> TopicReport:
     latency_ms = (series.log_time_ns - series.publish_time_ns).astype(np.float64) / 1e6
     times = series.log_time_ns
     span_ns = int(times.max() - times.min()) if times.size else 0
-    p50, p90, p99 = np.percentile(latency_ms, [50, 90, 99]) if latency_ms.size else (0, 0, 0)
+    if latency_ms.size > 1:
+        p50, p90, p99 = np.percentile(latency_ms, [50, 90, 99])
+    else:  # (numpy's percentile costs 60 us a call: a file of 65,535 one-message channels)
+        p50 = p90 = p99 = float(latency_ms[0]) if latency_ms.size else 0.0
     return TopicReport(
         topic=series.topic,
         schema_name=series.schema_name,
