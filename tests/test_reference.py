@@ -452,8 +452,11 @@ def test_peaks_are_the_largest_values_over_the_window(
         # between samples an extreme rises by at most a sample spacing's worth of the next
         # derivative, bounded generously by the blend's size
         size = 1.0 + abs(h) + abs(v0) * duration + abs(a0) * duration**2
-        slack = (hi - lo) / 2000 * 400.0 * size / duration ** (order + 1)
-        assert peak <= sampled[order] + slack + 1e-12
+        scale = size / duration ** (order + 1)
+        slack = (hi - lo) / 2000 * 400.0 * scale
+        # (plus rounding: a peak at a blend's very end is a polynomial summed to about
+        # zero, a few ulps of its terms, e.g. 1.4e-12 m/s^2 for 1.9 m in 0.2 s)
+        assert peak <= sampled[order] + slack + 1e-13 * scale + 1e-12
 
 
 def test_peaks_count_only_the_part_of_a_blend_that_runs() -> None:
