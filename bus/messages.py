@@ -8,9 +8,11 @@ fields, wrong types and non-finite numbers are rejected.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar, get_args
 
+import pydantic_core
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from robots.decision import Decision, LeaderRef, LeaderSample, RobotMode
@@ -45,6 +47,7 @@ __all__ = [
     "Twist2D",
     "WheelSpeeds",
     "decode",
+    "encode_state",
     "make_state",
     "schema_name",
     "stamp_encoded_state",
@@ -328,15 +331,18 @@ def state_fields(
     ref = decision.reference
     err = decision.error
     lead = decision.leader
+    # float() throughout: the model coerces an int to a float, and an encoder of these
+    # plain values writes what it is given.
     return {
         "robot_id": robot_id,
         "seq": seq,
         "stamp_ns": stamp_ns,
-        "sim_time_s": t_s,
+        "sim_time_s": float(t_s),
         "mode": decision.mode,
         "pose": {"x_m": float(pose[0]), "y_m": float(pose[1]), "theta_rad": float(pose[2])},
-        "twist": {"v_mps": decision.v_mps, "omega_rad_s": decision.omega_rad_s},
-        "wheels": {"left_rad_s": decision.left_rad_s, "right_rad_s": decision.right_rad_s},
+        "twist": {"v_mps": float(decision.v_mps), "omega_rad_s": float(decision.omega_rad_s)},
+        "wheels": {"left_rad_s": float(decision.left_rad_s),
+                   "right_rad_s": float(decision.right_rad_s)},
         "saturated": decision.saturated,
         "leader": None if lead is None else {"id": lead.id, "seq": lead.seq,
                                              "stamp_ns": lead.stamp_ns},
@@ -344,8 +350,8 @@ def state_fields(
             "l_m": float(ref.l_m), "phi_rad": math.remainder(float(ref.phi_rad), math.tau),
             "dl_mps": float(ref.dl_mps), "dphi_rad_s": float(ref.dphi_rad_s),
             "ddl_mps2": float(ref.ddl_mps2), "ddphi_rad_s2": float(ref.ddphi_rad_s2)},
-        "error": None if err is None else {"ex_m": err[0], "ey_m": err[1],
-                                           "etheta_rad": err[2]},
+        "error": None if err is None else {"ex_m": float(err[0]), "ey_m": float(err[1]),
+                                           "etheta_rad": float(err[2])},
         "rejected_messages": rejected_messages,
     }
 
@@ -364,3 +370,69 @@ def make_state(
     # about twice as fast as building each nested model.
     return RobotState.model_validate(
         state_fields(robot_id, seq, stamp_ns, t_s, pose, decision, rejected_messages))
+
+
+_ID = re.compile(ID_PATTERN)
+_MODES = frozenset(get_args(RobotMode))
+_MAX_INT = 2**63
+
+
+def encode_state(
+    robot_id: str,
+    seq: int,
+    stamp_ns: int,
+    t_s: float,
+    pose: Sequence[float],
+    decision: Decision,
+    rejected_messages: int = 0,
+) -> bytes:
+    """The JSON of ``make_state(...)`` with the same arguments, byte for byte, without
+    building the model: the values are checked against the RobotState's rules (finite
+    floats, ids by ``ID_PATTERN``, seq and stamp in range, a known mode) and encoded by
+    pydantic-core from the message's layout (``state_fields``). Raises ``MessageError``
+    naming the first value that breaks a rule."""
+    fields = state_fields(robot_id, seq, stamp_ns, t_s, pose, decision, rejected_messages)
+    floats = [fields["sim_time_s"], *fields["pose"].values(), *fields["twist"].values(),
+              *fields["wheels"].values()]
+    for part in ("reference", "error"):
+        if fields[part] is not None:
+            floats += fields[part].values()
+    if not all(map(math.isfinite, floats)):
+        raise MessageError(f"RobotState: {_first_non_finite(fields)}: expected a finite number")
+    _check_id("robot_id", robot_id)
+    _check_count("seq", seq, _MAX_INT)
+    _check_count("stamp_ns", stamp_ns, _MAX_INT)
+    _check_count("rejected_messages", rejected_messages, None)
+    if decision.mode not in _MODES:
+        raise MessageError(f"RobotState: mode {decision.mode!r} is not one of {sorted(_MODES)}")
+    if type(decision.saturated) is not bool:
+        raise MessageError(f"RobotState: saturated {decision.saturated!r} is not a bool")
+    lead = decision.leader
+    if lead is not None:
+        _check_id("leader.id", lead.id)
+        _check_count("leader.seq", lead.seq, _MAX_INT)
+        _check_count("leader.stamp_ns", lead.stamp_ns, _MAX_INT)
+    return pydantic_core.to_json(fields)
+
+
+def _first_non_finite(fields: dict[str, Any], where: str = "") -> str:
+    """Where the first non-finite float of ``fields`` is, and its value (``pose.x_m = nan``)."""
+    for name, value in fields.items():
+        if isinstance(value, dict):
+            if found := _first_non_finite(value, f"{where}{name}."):
+                return found
+        elif isinstance(value, float) and not math.isfinite(value):
+            return f"{where}{name} = {value!r}"
+    return ""
+
+
+def _check_id(name: str, value: object) -> None:
+    if not isinstance(value, str) or _ID.fullmatch(value) is None:
+        raise MessageError(f"RobotState: {name} {value!r} does not match {ID_PATTERN}")
+
+
+def _check_count(name: str, value: object, below: int | None) -> None:
+    if (type(value) is not int or value < 0  # not bool, which is an int to isinstance
+            or (below is not None and value >= below)):
+        raise MessageError(f"RobotState: {name} {value!r} is not an integer in "
+                           f"[0, {'inf' if below is None else below})")

@@ -121,7 +121,17 @@ def test_a_leader_state_that_is_not_what_its_key_promises_is_rejected(
 ) -> None:
     inbox = _inbox()
     assert _leader(inbox, state, key) == 1
+    # Keys are parsed once and remembered: the second time is judged the same.
+    assert _leader(inbox, state, key) == 1
     assert inbox.newest("leader") is None and inbox.newest("other") is None
+
+
+def test_more_keys_than_the_robot_remembers_are_each_still_judged() -> None:
+    inbox = _inbox()
+    for k in range(100):
+        assert _leader(inbox, _state(robot_id=f"r{k}", seq=0), state_key(FLEET, f"r{k}")) == 0
+        assert _leader(inbox, _state(robot_id="leader"), state_key(FLEET, f"r{k}")) == 1
+    assert inbox.newest("r99") is not None
 
 
 def test_a_real_time_leader_state_ahead_of_the_fleet_clock_is_rejected() -> None:

@@ -35,6 +35,7 @@ log = logging.getLogger("formation.robot")
 
 MAX_QUEUED_TICKS = 10_000
 """Lockstep ticks kept unconsumed before more count as rejected (a flood, or no lockstep)."""
+_MAX_CACHED_KEYS = 64
 
 
 class Inbox:
@@ -73,6 +74,7 @@ class Inbox:
         self.delayed: DelayLine[RobotState] = DelayLine()
         self.dropped = 0
         """Leader states the impairment dropped."""
+        self._key_owners: dict[str, str | None] = {}
 
     def reject(self, what: str, reason: str | Exception) -> None:
         """Count a rejected ``what`` and log why (the first ten, then every 1000th)."""
@@ -132,12 +134,13 @@ class Inbox:
         except MessageError as exc:
             self.reject("leader state", exc)
             return
-        key = parse_key(str(sample.key_expr))
-        if key is None or key.kind != "state":
-            self.reject("leader state", f"on {str(sample.key_expr)!r}, not a state key")
+        key_text = str(sample.key_expr)
+        owner = self._state_key_owner(key_text)
+        if owner is None:
+            self.reject("leader state", f"on {key_text!r}, not a state key")
             return
-        if state.robot_id != key.name:
-            self.reject("leader state", f"state of {state.robot_id!r} on {key.name!r}'s key")
+        if state.robot_id != owner:
+            self.reject("leader state", f"state of {state.robot_id!r} on {owner!r}'s key")
             return
         now = self.clock.now_ns()
         start = self.start
@@ -166,6 +169,19 @@ class Inbox:
                 return
             self._deliver(state, now)
             self.changed.notify_all()
+
+    def _state_key_owner(self, key: str) -> str | None:
+        """The robot whose state key ``key`` is (None: not a state key), parsed once per
+        key: leader states come on the few keys this robot subscribes to."""
+        try:
+            return self._key_owners[key]
+        except KeyError:
+            pass
+        info = parse_key(key)
+        owner = info.name if info is not None and info.kind == "state" else None
+        if len(self._key_owners) < _MAX_CACHED_KEYS:
+            self._key_owners[key] = owner
+        return owner
 
     def _deliver(self, state: RobotState, received_ns: int) -> None:
         """Make ``state`` the leader state in use unless a newer one is (lock held)."""

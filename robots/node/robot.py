@@ -26,7 +26,7 @@ from bus.messages import (
     RobotState,
     StartMessage,
     decode,
-    make_state,
+    encode_state,
     stamp_encoded_state,
 )
 from bus.session import ShutdownFlag
@@ -262,17 +262,18 @@ class RobotNode:
             leader=None if leader is None else leader.leader_sample(),
             predict=predict, leader_fresh=fresh,
         )
-        state = make_state(self.spec.robot_id, self.seq, 0, t_s, self.pose, decision,
-                           self.inbox.rejected)
         if self._publisher is None:
             raise RuntimeError("RobotNode.publish outside RobotNode.publishing")
-        # Serialise first and stamp last, so the stamp is the instant the message leaves.
-        data = state.model_dump_json().encode()
+        # The layout checked value by value, no model built (byte for byte what
+        # RobotState.model_dump_json writes); serialised first and stamped last, so the
+        # stamp is the instant the message leaves.
+        data = encode_state(self.spec.robot_id, self.seq, 0, t_s, self.pose, decision,
+                            self.inbox.rejected)
         self._publisher.put(stamp_encoded_state(data, self.clock.now_ns()))
-        if state.mode != self._mode:
+        if decision.mode != self._mode:
             log.info("%s at sim time %.2f s (seq %d): mode %s", "first tick" if self._mode is None
-                     else "mode change", t_s, self.seq, state.mode)
-            self._mode = state.mode
+                     else "mode change", t_s, self.seq, decision.mode)
+            self._mode = decision.mode
         self.seq += 1
         self.twist = (decision.v_mps, decision.omega_rad_s)
 
