@@ -145,10 +145,14 @@ def test_a_killed_fleet_leader_with_restart_sends_followers_to_holding_and_back(
 ) -> None:
     f = fleet("killl", leader='restart = "on-failure"')
     n = len(f.watch.states)
-    killed_ns = time.time_ns()
-    os.kill(f.pid("--id leader"), signal.SIGKILL)
+    leader = f.pid("--id leader")
+    # Stopped first: a restart from the fork server can be back within the leader timeout
+    # (0.18 s seen), before any follower had a reason to hold.
+    stopped_ns = time.time_ns()
+    os.kill(leader, signal.SIGSTOP)
     i, held = f.watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "holding", after=n)
-    assert (held.stamp_ns - killed_ns) / 1e9 < 0.3 + 0.1
+    assert (held.stamp_ns - stopped_ns) / 1e9 < 0.3 + 0.1
+    os.kill(leader, signal.SIGKILL)
     f.watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking", after=i,
                      timeout_s=30.0)
     out = f.finish(interrupt=True, expect=130)

@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import json
+import os
+import select
 import signal
 import socket
 import subprocess
@@ -27,7 +30,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TextIO
+from typing import IO, Protocol, TextIO
 
 import zenoh
 
@@ -141,11 +144,165 @@ class _ChildPlan:
     args: list[str]
 
 
+CMDLINE_ROOM = 8192
+"""Spaces after the fork server's arguments: the room a robot's command line is written in
+(``supervisor.forkserver.CMDLINE_ROOM``; not imported, the server is a floor above)."""
+FORK_SERVER_READY_S = 30.0
+"""How long the fork server may take to import the robot code and say it is ready."""
+_PR_SET_CHILD_SUBREAPER = 36
+
+
+class _Process(Protocol):
+    """What the launcher needs of a child process: ``subprocess.Popen``'s own methods."""
+
+    pid: int
+
+    @property
+    def returncode(self) -> int | None: ...
+
+    def poll(self) -> int | None: ...
+
+    def wait(self, timeout: float | None = None) -> int: ...
+
+    def send_signal(self, sig: int) -> None: ...
+
+    def kill(self) -> None: ...
+
+
+class _ForkedRobot:
+    """A robot process the fork server forked and the launcher adopted (it is the
+    launcher's child through ``PR_SET_CHILD_SUBREAPER``): waited for and signalled by pid,
+    as ``subprocess.Popen`` does."""
+
+    def __init__(self, pid: int, argv: list[str]) -> None:
+        self.pid = pid
+        self.args = argv
+        self._returncode: int | None = None
+        self._pidfd = os.pidfd_open(pid)
+
+    @property
+    def returncode(self) -> int | None:
+        return self._returncode
+
+    def poll(self) -> int | None:
+        if self._returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped elsewhere: nothing more to learn
+                pid, status = self.pid, 255 << 8
+            if pid == self.pid:
+                self._returncode = os.waitstatus_to_exitcode(status)
+                os.close(self._pidfd)
+        return self._returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while (code := self.poll()) is None:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
+            select.select([self._pidfd], [], [], left)  # readable once it has ended
+        return code
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            signal.pidfd_send_signal(self._pidfd, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+class ForkServerError(FormationError, RuntimeError):
+    """The fork server could not start or fork a robot."""
+
+
+class _ForkServer:
+    """``supervisor.forkserver`` as the launcher sees it: started with ``start``, asked
+    for one robot process at a time with ``fork``; ``close`` ends it (its robots run on)."""
+
+    def __init__(self, command: list[str] | None = None) -> None:
+        self._command = command or [sys.executable, "-m", "supervisor.forkserver"]
+        self._sock: socket.socket | None = None
+        self._process: subprocess.Popen[bytes] | None = None
+        self._ready = False
+
+    def start(self) -> None:
+        """Start the server without waiting for it (``fork`` waits for its ``ready``)."""
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        # The robots ask for no BLAS threads, and the server must fork with one thread.
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        with theirs:
+            self._process = subprocess.Popen(
+                [*self._command, str(theirs.fileno()), " " * CMDLINE_ROOM],
+                pass_fds=(theirs.fileno(),),
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                start_new_session=True, preexec_fn=_die_with_parent, env=env)
+        self._sock = ours
+        # The robots it forks become this process's children when their parent leaves.
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        if libc.prctl(_PR_SET_CHILD_SUBREAPER, 1) != 0:
+            self.close()
+            raise ForkServerError("prctl(PR_SET_CHILD_SUBREAPER) failed: "
+                                  f"{os.strerror(ctypes.get_errno())}")
+
+    def _reply(self, timeout_s: float) -> str:
+        sock = self._sock
+        if sock is None:
+            raise ForkServerError("not started")
+        ready, _, _ = select.select([sock], [], [], timeout_s)
+        data = sock.recv(4096) if ready else None
+        if not data:
+            raise ForkServerError(self._why_gone(
+                f"no answer within {timeout_s:g} s" if data is None else "it ended"))
+        return data.decode(errors="replace")
+
+    def _why_gone(self, what: str) -> str:
+        proc = self._process
+        if proc is not None and proc.poll() is not None and proc.stderr is not None:
+            last = proc.stderr.read().decode(errors="replace").strip().splitlines()
+            return f"{what} (exit {proc.returncode}{': ' + last[-1] if last else ''})"
+        return what
+
+    def fork(self, args: list[str], log_file: IO[bytes]) -> _ForkedRobot:
+        """A new robot process as ``args`` (``python -u -m supervisor.cli robot ...``) would
+        start it, writing to ``log_file``."""
+        if not self._ready:
+            if (answer := self._reply(FORK_SERVER_READY_S)) != "ready":
+                raise ForkServerError(answer)
+            self._ready = True
+        assert self._sock is not None
+        try:
+            socket.send_fds(self._sock, [json.dumps(args).encode()], [log_file.fileno()])
+        except OSError as exc:
+            raise ForkServerError(self._why_gone(f"request not sent: {exc}")) from None
+        answer = self._reply(FORK_SERVER_READY_S)
+        kind, _, rest = answer.partition(" ")
+        if kind != "pid":
+            raise ForkServerError(answer)
+        return _ForkedRobot(int(rest), args)
+
+    def close(self) -> None:
+        """End the server (closing its socket is its signal to leave)."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        proc = self._process
+        if proc is not None:
+            try:
+                proc.wait(STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            if proc.stderr is not None:
+                proc.stderr.close()
+            self._process = None
+
+
 @dataclass
 class _Child:
     name: str
     role: Role
-    process: subprocess.Popen[bytes]
+    process: _Process
     log_path: Path
     log_file: IO[bytes]
     argv: list[str]
@@ -307,17 +464,38 @@ class _Fleet:
     stopped (``stop_all``) and every log file closed, whatever ended the block.
     """
 
-    def __init__(self, recording_path: Path) -> None:
+    def __init__(self, recording_path: Path, out: TextIO | None = None,
+                 fork_server: _ForkServer | None = None) -> None:
         self.recording_path = recording_path
         self.children: list[_Child] = []
         self._log_files = contextlib.ExitStack()
+        self._out = sys.stdout if out is None else out
+        self._fork_server = fork_server
+        """Forks the robots (``supervisor.forkserver``); None: each robot is started as an
+        interpreter of its own, as every other child is."""
 
     def __enter__(self) -> _Fleet:
+        if self._fork_server is not None:
+            self._log_files.callback(self._close_fork_server)
+            try:
+                self._fork_server.start()
+            except (OSError, ForkServerError) as exc:
+                self._fork_server_failed(exc)
         return self
 
     def __exit__(self, *_exc: object) -> None:
         with self._log_files:
             self.stop_all()
+
+    def _close_fork_server(self) -> None:
+        if self._fork_server is not None:
+            self._fork_server.close()
+
+    def _fork_server_failed(self, exc: BaseException) -> None:
+        print(f"fork server failed ({exc}); starting each robot as an interpreter of its own",
+              file=self._out)
+        self._close_fork_server()
+        self._fork_server = None
 
     def spawn(self, plan: _ChildPlan, zenoh_config: Path | None) -> _Child:
         path = self.recording_path
@@ -327,10 +505,19 @@ class _Fleet:
         argv = [sys.executable, "-u", "-m", "supervisor.cli", *plan.args]
         if zenoh_config is not None:
             argv += ["--zenoh-config", str(zenoh_config)]
-        child = _Child(plan.name, plan.role, self._popen(argv, log_file), log_path,
-                       log_file, argv)
+        child = _Child(plan.name, plan.role, self._process(plan.role, argv, log_file),
+                       log_path, log_file, argv)
         self.children.append(child)
         return child
+
+    def _process(self, role: Role, argv: list[str], log_file: IO[bytes]) -> _Process:
+        """A robot from the fork server, or any child as a new interpreter of ``argv``."""
+        if role == "robot" and self._fork_server is not None:
+            try:
+                return self._fork_server.fork(argv, log_file)
+            except (OSError, ForkServerError) as exc:
+                self._fork_server_failed(exc)
+        return self._popen(argv, log_file)
 
     @staticmethod
     def _popen(argv: list[str], log_file: IO[bytes]) -> subprocess.Popen[bytes]:
@@ -344,7 +531,7 @@ class _Fleet:
         with contextlib.suppress(OSError, ValueError):  # a full disk must not stop a restart
             child.log_file.write(f"--- restart {child.restarts + 1} ---\n".encode())
             child.log_file.flush()
-        child.process = self._popen(child.argv, child.log_file)
+        child.process = self._process(child.role, child.argv, child.log_file)
         child.restarts += 1
         child.reported = False
         child.seen_alive = False
@@ -664,7 +851,7 @@ def run_fleet(opts: LaunchOptions) -> int:
     run = _resolve(opts)
     shutdown = ShutdownFlag()
     try:
-        with _Fleet(run.recording_path) as fleet:
+        with _Fleet(run.recording_path, opts.out, _ForkServer()) as fleet:
             outcome = _run_children(fleet, run, opts, shutdown)
     finally:
         if run.secure_folder is not None:  # the run's credentials die with it
