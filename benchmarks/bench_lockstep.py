@@ -30,6 +30,7 @@ from benchmarks.common import (
     robot_counts,
     run_formation,
     script_main,
+    target_line,
 )
 from benchmarks.fleets import wedge_fleet, wedge_fleet_toml
 from bus.keys import parse_key
@@ -136,6 +137,8 @@ def main() -> int:
             print(f"{n:>6} {c.ticks:>6} {c.ticks_per_s:>11.1f} {1000 / c.ticks_per_s:>8.2f} "
                   f"{c.sim_ticks_per_s:>11.0f} {c.ticks_per_s / c.sim_ticks_per_s:>12.4f} "
                   f"{c.startup_s:>10.2f} {alive:>8} {c.states:>7}  {verdict}", flush=True)
+            target_line("lockstep", robots=n, ticks_s=c.ticks_per_s,
+                        simulate_ticks_s=c.sim_ticks_per_s, alive_s=c.alive_after_s)
     print("CPU ms per tick while ticking (sampled from /proc every 0.1 s; "
           f"{CLOCK_TICK_S * 1000:g} ms resolution):")
     print(f"{'robots':>6} " + " ".join(f"{r:>10}" for r in (*ROLES, "total")) + "  per robot")

@@ -41,6 +41,7 @@ from benchmarks.common import (
     role_of,
     run_formation,
     script_main,
+    target_line,
 )
 from benchmarks.fleets import wedge_fleet_toml
 
@@ -307,6 +308,8 @@ def main() -> int:
             if role == "robot":
                 worst_rss, worst_pss = max(worst_rss, max(rss)), max(worst_pss, max(pss))
     n, sampler = cases[-1]
+    pss = [m.pss_b for m in sampler.by_role("robot")]
+    target_line("pss", robots=n, robot_mb=sum(pss) / len(pss) / _MB, raw_mb=ref.pss_b / _MB)
     print(f"where one robot's memory is ({n}-robot fleet, at its highest RSS; "
           f"top {TOP_MAPPINGS} mappings by RSS):")
     print(f"  {'mapping':<44} {'rss':>7} {'pss':>7}")

@@ -51,6 +51,7 @@ from benchmarks.common import (
     robot_counts,
     run_formation,
     script_main,
+    target_line,
 )
 from benchmarks.fleets import wedge_fleet, wedge_fleet_toml
 from benchmarks.raw_fleet import RawFleet, run_raw_fleet
@@ -64,7 +65,7 @@ from robots.simulation import simulate
 from supervisor.offline.analysis import analyze_series
 from supervisor.offline.log_series import load_series
 
-__all__ = ["main"]
+__all__ = ["fleet_case", "late_share", "main", "state_bytes"]
 
 RATE_HZ = 50.0
 """Control rate of ``wedge_fleet`` (the scenario default)."""
@@ -108,7 +109,7 @@ class _Case:
     """The launcher's output when the recording is short of states, else empty."""
 
 
-def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
+def fleet_case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
     scenario = wedge_fleet(robots, duration_s, path=PATH)
     scenario_path = tmp / f"wedge{robots}.toml"
     scenario_path.write_text(wedge_fleet_toml(robots, duration_s, path=PATH))
@@ -175,7 +176,12 @@ def _case(robots: int, duration_s: float, tmp: Path, timeout_s: float) -> _Case:
     )
 
 
-def _state_bytes() -> int:
+def late_share(c: _Case) -> float:
+    """Ticks late or missing (a starved robot skips ahead), over the ticks of a full run."""
+    return (c.late + max(0, c.expected_states - c.states)) / max(1, c.expected_states)
+
+
+def state_bytes() -> int:
     """The size of a tracking follower's state message (what raw zenoh puts instead)."""
     specs = build_fleet(wedge_fleet(3, 1.0))
     leader, follower = specs["r0"], specs["r1"]
@@ -231,14 +237,14 @@ def main() -> int:
           f"{'lateness p50/p99/max ms':>24} {'own CPU':>7}  converged < 5 mm: live | ideal "
           "(worst final error)")
     cases: list[_Case] = []
-    state_bytes = _state_bytes()
+    payload_bytes = state_bytes()
     with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
         for n in args.robots:
             try:
                 raw: RawFleet = run_raw_fleet(
-                    n, args.duration_s, rate_hz=RATE_HZ, size=state_bytes,
+                    n, args.duration_s, rate_hz=RATE_HZ, size=payload_bytes,
                     late_fraction=LATE_FRACTION, settle_s=SETTLE_S, end_margin_s=END_MARGIN_S)
-                c = _case(n, args.duration_s, Path(tmp), args.timeout_s)
+                c = fleet_case(n, args.duration_s, Path(tmp), args.timeout_s)
             except RuntimeError as exc:
                 print(f"{n:>6} FAILED: {exc}", flush=True)
                 continue
@@ -255,6 +261,9 @@ def main() -> int:
                   f"{c.converged}/{n - 1} ({1000 * c.worst_final_error_m:.1f} mm) | "
                   f"{c.ideal_converged}/{n - 1} ({1000 * c.ideal_worst_final_error_m:.1f} mm)",
                   flush=True)
+            target_line("cpu", robots=n, robot_ms_s=per_robot, raw_ms_s=raw_per_robot)
+            target_line("late", robots=n, late=late_share(c), raw=raw.late / raw.ticks)
+            target_line("alive", robots=n, robot_s=c.alive_after_s, raw_s=raw.ready_s)
             if c.summary:
                 print("  states missing; the launcher said:\n  | "
                       + c.summary.replace("\n", "\n  | "), flush=True)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import json
 import os
 import re
 import signal
@@ -34,6 +35,7 @@ __all__ = [
     "role_of",
     "run_formation",
     "script_main",
+    "target_line",
 ]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -256,3 +258,13 @@ def robot_counts(text: str) -> list[int]:
     if not counts or min(counts) < 1:
         raise argparse.ArgumentTypeError(f"expected robot counts >= 1, got {text!r}")
     return counts
+
+
+TARGET_PREFIX = "issue18 "
+"""Lines a benchmark prints for ``run_all``'s table of issue 18's targets."""
+
+
+def target_line(key: str, **figures: float | int | None) -> None:
+    """Print one figure of issue 18's targets table, with its same-run baseline, as a line
+    ``run_all`` collects: ``issue18 <key> <JSON of the figures>``."""
+    print(TARGET_PREFIX + key + " " + json.dumps(figures), flush=True)

@@ -55,6 +55,9 @@ class RawFleet:
     late: int
     received: int
     """States the all-states subscriber got, of ``ticks``."""
+    ready_s: float
+    """From starting the first process to every one of them having its session open and
+    declared (plain interpreters importing zenoh: the start-up baseline)."""
 
 
 def _cpu_s() -> float:
@@ -156,6 +159,7 @@ def run_raw_fleet(robots: int, duration_s: float, *, rate_hz: float, size: int,
         start_new_session=True, preexec_fn=die_with_parent,
     )
     children: list[subprocess.Popen[str]] = []
+    t0 = time.monotonic()
     try:
         children.append(_spawn(["-m", "benchmarks.raw_fleet", "sink", *common]))
         for rid, spec in specs.items():
@@ -171,6 +175,7 @@ def run_raw_fleet(robots: int, duration_s: float, *, rate_hz: float, size: int,
                 raise RuntimeError("raw fleet: a process did not report ready")
             if time.monotonic() > deadline:
                 raise RuntimeError(f"raw fleet: not ready after {READY_TIMEOUT_S:g} s")
+        ready_s = time.monotonic() - t0
         start_ns = time.time_ns() + 500_000_000
         for proc in children:
             assert proc.stdin is not None
@@ -195,7 +200,7 @@ def run_raw_fleet(robots: int, duration_s: float, *, rate_hz: float, size: int,
         robot_cpu_s_per_s=sum(r["cpu_s_per_s"] for r in bots),
         sink_cpu_s_per_s=sunk["cpu_s_per_s"],
         ticks=sum(r["ticks"] for r in bots), late=sum(r["late"] for r in bots),
-        received=sunk["received"],
+        received=sunk["received"], ready_s=ready_s,
     )
 
 
@@ -228,7 +233,7 @@ def main() -> int:
     print(f"raw zenoh, {r.robots} robots on {os.cpu_count()} cores: "
           f"{1000 * r.robot_cpu_s_per_s / r.robots:.1f} ms/s per robot, "
           f"{100 * r.late / r.ticks:.2f} % late, sink got {r.received}/{r.ticks}, "
-          f"sink CPU {r.sink_cpu_s_per_s:.3f} s/s")
+          f"sink CPU {r.sink_cpu_s_per_s:.3f} s/s, all ready after {r.ready_s:.2f} s")
     return 0
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import platform
 import signal
@@ -23,7 +24,7 @@ from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 
-from benchmarks.common import script_main
+from benchmarks.common import TARGET_PREFIX, script_main
 
 __all__ = ["main"]
 
@@ -33,6 +34,7 @@ STOP_GRACE_S = 20.0
 """After SIGINT, how long a script gets to stop its own processes before it is killed."""
 
 QUICK_ARGS: dict[str, list[str]] = {
+    "bench_capacity": ["--sizes", "5,10,20", "--duration-s", "4"],
     "bench_simulate": ["--robots", "10", "--duration-s", "10"],
     "bench_latency": ["--duration-s", "6", "--rounds", "2"],
     "bench_lockstep": ["--robots", "2,10,50", "--ticks", "150"],
@@ -102,6 +104,88 @@ def _run(name: str, args: list[str], timeout_s: float) -> _Result:
     return _Result(name, shown, code, elapsed_s, output)
 
 
+def _figures(results: list[_Result]) -> dict[str, list[dict[str, float | None]]]:
+    """The ``issue18 <key> <JSON>`` lines the scripts printed, by key."""
+    found: dict[str, list[dict[str, float | None]]] = {}
+    for r in results:
+        for line in r.output.splitlines():
+            if line.startswith(TARGET_PREFIX):
+                key, _, text = line[len(TARGET_PREFIX):].partition(" ")
+                with contextlib.suppress(ValueError):
+                    found.setdefault(key, []).append(json.loads(text))
+    return found
+
+
+def _at(rows: list[dict[str, float | None]], robots: int) -> dict[str, float | None] | None:
+    return next((r for r in rows if r.get("robots") == robots), None)
+
+
+def _num(row: dict[str, float | None] | None, name: str) -> float | None:
+    value = None if row is None else row.get(name)
+    return None if value is None else float(value)
+
+
+NOT_MEASURED = "not measured in this run"
+
+
+def targets_table(results: list[_Result]) -> list[str]:
+    """Issue 18's targets, each figure beside its baseline from the same run, as Markdown."""
+    f = _figures(results)
+    rows = ["| what | measured (baseline in the same run) | target | verdict |",
+            "| --- | --- | --- | --- |"]
+
+    cpu_parts, cpu_ok = [], []
+    for n in (10, 25):
+        row = _at(f.get("cpu", []), n)
+        robot, raw = _num(row, "robot_ms_s"), _num(row, "raw_ms_s")
+        if robot is None or not raw:
+            cpu_parts.append(f"{n} robots: {NOT_MEASURED}")
+            continue
+        cpu_parts.append(f"{n} robots: {robot:.1f} vs raw {raw:.1f} ms/s = {robot / raw:.2f} ×")
+        cpu_ok.append(robot / raw <= 1.3)
+    rows.append(_row("robot CPU per robot, real time, 10 and 25 robots", "; ".join(cpu_parts),
+                     "≤ 1.3 × raw", cpu_ok if len(cpu_ok) == 2 else None))
+
+    big = f["largest"][-1] if f.get("largest") else None
+    size, raw_n = _num(big, "robots"), _num(big, "raw")
+    rows.append(_row("largest fleet with < 1 % late ticks at 50 Hz",
+                     NOT_MEASURED if size is None or not raw_n else
+                     f"{size:.0f} robots vs raw {raw_n:.0f} = {size / raw_n:.2f} ×",
+                     "≥ 0.8 × raw's largest",
+                     None if size is None or not raw_n else [size / raw_n >= 0.8]))
+
+    alive = _at(f.get("alive", []), 50)
+    lock = _at(f.get("lockstep", []), 50)
+    start_s = _num(alive, "robot_s")
+    start_s = _num(lock, "alive_s") if start_s is None else start_s
+    raw_s = _num(alive, "raw_s")
+    rows.append(_row("50 robots from `formation run` to all alive",
+                     NOT_MEASURED if start_s is None else f"{start_s:.2f} s"
+                     + ("" if raw_s is None else f" (raw zenoh: 50 plain clients ready in "
+                                                 f"{raw_s:.2f} s)"),
+                     "≤ 4 s", None if start_s is None else [start_s <= 4.0]))
+
+    pss = f["pss"][-1] if f.get("pss") else None
+    robot_mb, raw_mb = _num(pss, "robot_mb"), _num(pss, "raw_mb")
+    rows.append(_row("memory per robot process, proportional (PSS)",
+                     NOT_MEASURED if robot_mb is None else
+                     f"{robot_mb:.1f} MB ({_num(pss, 'robots') or 0:.0f} robots; a bare zenoh "
+                     f"client session process {raw_mb or 0:.1f} MB)",
+                     "≤ 15 MB", None if robot_mb is None else [robot_mb <= 15.0]))
+
+    ticks, sim = _num(lock, "ticks_s"), _num(lock, "simulate_ticks_s")
+    rows.append(_row("lockstep, 50 robots",
+                     NOT_MEASURED if ticks is None else f"{ticks:.1f} ticks/s"
+                     + ("" if sim is None else f" (one-process simulation {sim:.0f}/s)"),
+                     "≥ 150 ticks/s", None if ticks is None else [ticks >= 150.0]))
+    return rows
+
+
+def _row(what: str, measured: str, target: str, ok: list[bool] | None) -> str:
+    verdict = "—" if ok is None else "meets" if all(ok) else "misses"
+    return f"| {what} | {measured} | {target} | {verdict} |"
+
+
 def _cpu_model() -> str:
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -143,6 +227,7 @@ def _report(results: list[_Result], quick: bool, started: datetime, total_s: flo
         "",
         *_machine(),
     ]
+    lines += ["", "## Issue 18's targets, from this run", "", *targets_table(results)]
     findings = Path(__file__).with_name("findings.md")
     if findings.exists():  # the hand-written reading of the figures, kept beside the script
         lines += ["", findings.read_text(encoding="utf-8").rstrip("\n")]
@@ -187,6 +272,7 @@ def main() -> int:
     started = datetime.now(UTC)
     t0 = time.monotonic()
     results = [_run(n, QUICK_ARGS.get(n, []) if args.quick else [], timeout_s) for n in names]
+    print("\n".join(["issue 18's targets:", *targets_table(results)]))
     args.out.write_text(_report(results, args.quick, started, time.monotonic() - t0),
                         encoding="utf-8")
     print(f"wrote {args.out}")
