@@ -37,9 +37,6 @@ from robots.node import process as _robot_process  # noqa: F401  (imported to be
 __all__ = ["MAX_REQUEST_BYTES", "main"]
 
 MAX_REQUEST_BYTES = 65536
-CMDLINE_ROOM = 8192
-"""Bytes of this server's own argument area (the launcher pads it with spaces): a robot
-writes its command line there, so /proc/<pid>/cmdline names it as a spawned robot's does."""
 _PR_SET_PDEATHSIG = 1
 _REPARENT_WAIT_S = 2.0
 
@@ -80,7 +77,9 @@ def _fork_robot(args: list[str], log_fd: int, launcher_pid: int) -> tuple[int, b
 
 def _set_cmdline(argv: list[str]) -> None:
     """Write ``argv`` over this process's argument area (what /proc/<pid>/cmdline shows),
-    NUL-separated and NUL-padded; cut short if it does not fit."""
+    NUL-separated and NUL-padded; cut short if it does not fit. The launcher pads the
+    server's arguments with spaces to make the room, so a robot's command line reads as a
+    spawned robot's does (tools and tests find robots by it)."""
     with open("/proc/self/stat", "rb") as f:
         fields = f.read().rpartition(b")")[2].split()
     start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end (fields 48, 49)

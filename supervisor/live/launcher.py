@@ -145,8 +145,8 @@ class _ChildPlan:
 
 
 CMDLINE_ROOM = 8192
-"""Spaces after the fork server's arguments: the room a robot's command line is written in
-(``supervisor.forkserver.CMDLINE_ROOM``; not imported, the server is a floor above)."""
+"""Spaces after the fork server's arguments: the room a forked robot's command line is
+written in (``supervisor.forkserver``)."""
 FORK_SERVER_READY_S = 30.0
 """How long the fork server may take to import the robot code and say it is ready."""
 _PR_SET_CHILD_SUBREAPER = 36
