@@ -129,8 +129,9 @@ class RobotNode:
             self.feeds = stack.enter_context(LeaderFeeds(session, fleet, self.inbox.on_leader))
             if self.leader_id is not None:
                 self.feeds.follow(self.leader_id)
-            stack.enter_context(
-                session.liveliness().declare_token(alive_key(fleet, "robot", robot_id)))
+            # Declared last, once the robot hears everything it needs; undeclared last too
+            # (``close``), so the token goes only as the process is about to end.
+            self._token = session.liveliness().declare_token(alive_key(fleet, "robot", robot_id))
             self._declarations = stack.pop_all()
         self._mode: str | None = None
         log.info("robot %s of fleet %s is up (%s); waiting for the start", robot_id, fleet,
@@ -144,8 +145,12 @@ class RobotNode:
         self.close()
 
     def close(self) -> None:
-        """Undeclare the token, the leader feeds and the subscriptions (in that order)."""
-        self._declarations.close()
+        """Undeclare the leader feeds and the subscriptions, then the token: the launcher
+        takes a token gone while the process still runs for a hang, so it goes last."""
+        try:
+            self._declarations.close()
+        finally:
+            self._token.undeclare()
 
     @contextmanager
     def publishing(self, *, lockstep: bool) -> Iterator[None]:
