@@ -102,10 +102,10 @@ def _query(session: zenoh.Session, fleet: str, key: str, payload: bytes | None,
     or, without it, from the holders of the fleet's supervisor token (every replier when
     the router does not say who holds it). None when none of them answered; raises
     ``ConflictingAnswersError`` when they disagree."""
-    trusted = {supervisor} if supervisor is not None else token_holders(
-        session, alive_key(fleet, "supervisor", "supervisor"))
+    token = alive_key(fleet, "supervisor", "supervisor")
+    trusted = {supervisor} if supervisor is not None else token_holders(session, token)
     answers: dict[str, bytes] = {}
-    ignored: set[str] = set()
+    others: dict[str, bytes] = {}
     for reply in session.get(key, payload=payload, timeout=REPLY_TIMEOUT_S,
                              target=zenoh.QueryTarget.ALL,
                              consolidation=zenoh.ConsolidationMode.NONE):
@@ -113,11 +113,17 @@ def _query(session: zenoh.Session, fleet: str, key: str, payload: bytes | None,
             continue
         who = _replier(reply)
         if trusted is not None and who not in trusted:
-            ignored.add(who or "unknown")
+            others.setdefault(who or "unknown", reply.ok.payload.to_bytes())
             continue
         answers.setdefault(who, reply.ok.payload.to_bytes())
         if trusted is not None and trusted <= answers.keys():
             break  # every session that counts has answered
+    if others and not answers and supervisor is None:
+        # The router may list a token a moment after its holder answers (a supervisor
+        # just started): look once more at who holds it now.
+        trusted = token_holders(session, token) or set()
+        answers = {who: data for who, data in others.items() if who in trusted}
+    ignored = others.keys() - answers.keys()
     if ignored:
         print(f"warning: ignored the answer of {len(ignored)} session(s) that "
               f"{'are not the configured supervisor' if supervisor else 'hold no supervisor token'}"
