@@ -82,7 +82,7 @@ def test_a_hung_child_is_named_within_the_lease_and_its_time_away_is_counted(
     tmp_path: Path, write_scenario: Callable[[str, str], Path], role: str, fragment: str,
 ) -> None:
     name = f"hung{role}"
-    scenario = write_scenario(FLEET.format(name=name, duration=16.0), name)
+    scenario = write_scenario(FLEET.format(name=name, duration=11.0), name)
     endpoint = free_endpoint()
     run = start_fleet(scenario, tmp_path / f"{name}.mcap", endpoint)
     assert run.stdout is not None

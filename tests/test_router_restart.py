@@ -98,7 +98,7 @@ def test_a_router_killed_and_restarted_ends_nothing_and_the_supervisor_goes_on(
 ) -> None:
     # The change is due 0.5 s after the kill at sim time 3 (it is sent 0.5 s ahead of
     # its start): it falls in the outage and must go out when the router is back.
-    scenario = write_scenario(FLEET.format(name="rr", duration=14.0, router="",
+    scenario = write_scenario(FLEET.format(name="rr", duration=10.0, router="",
                                            commands=CHANGE.format(at_s=4.0)), "rr")
     endpoint = free_endpoint()
     connect = ["--connect", endpoint]
@@ -150,7 +150,7 @@ def test_formation_run_restarts_a_killed_router_under_its_restart_rule_and_says_
     tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:
     scenario = write_scenario(FLEET.format(
-        name="rrun", duration=12.0, router='[router]\nrestart = "on-failure"', commands=""),
+        name="rrun", duration=8.0, router='[router]\nrestart = "on-failure"', commands=""),
         "rrun")
     endpoint = free_endpoint()
     run = start_fleet(scenario, tmp_path / "rrun.mcap", endpoint)
