@@ -28,7 +28,7 @@ from mcap.records import MessageIndex
 
 from bus.keys import scenario_key, state_key
 from bus.messages import Pose2D, RobotState, ScenarioMessage, Twist2D, WheelSpeeds
-from bus.recording import MCAP_MAGIC, LogWriter, check_log_start
+from bus.recording import MCAP_MAGIC, RAW_TOPIC, LogWriter, check_log_start
 from robots.errors import LogError
 from robots.scenario import Scenario
 from robots.simulation import simulate
@@ -298,10 +298,11 @@ def test_a_wall_clock_log_reports_utc_times_and_counts_its_invalid_messages(
     assert info.end_utc is not None and info.end_utc.startswith("2023-11-14T22:13:20.8")
     assert info.invalid_message_count == 2
     invalid = [c for c in info.channels if c.invalid]
-    assert len(invalid) == 1
-    assert invalid[0].topic == state_key(FLEET, "follower")
+    assert len(invalid) == 1 and invalid[0].raw
+    assert invalid[0].topic == RAW_TOPIC
     assert (invalid[0].schema_name, invalid[0].message_encoding) == ("", "application/octet-stream")
-    assert invalid[0].metadata == {"formation.invalid": "true"}
+    assert invalid[0].metadata == {"formation.invalid": "true",
+                                   "formation.envelope": "u32le-topic-length,topic,payload"}
     assert (info.scenario_name, info.fleet) == ("flushed", FLEET)
 
 

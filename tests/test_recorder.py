@@ -141,3 +141,32 @@ def test_a_recorder_whose_writer_stalls_keeps_a_bounded_queue_and_counts_what_it
     stats = recorder.stats
     assert stats.written + stats.dropped == stats.received == sent + 1
     assert LogReader(path).recorder_counts() == stats.counts()
+
+
+def test_a_recorder_flooded_past_its_byte_bound_queues_no_more_and_counts_the_bytes_dropped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    payload = b"\x00" * 1000  # no valid message: it goes to the raw channel
+    queued = 50
+    monkeypatch.setattr(recorder_module, "MAX_QUEUED_BYTES", queued * len(payload))
+    endpoint = free_endpoint()
+    path = tmp_path / "bytes.mcap"
+    disk = _GatedFile(path)
+    sent = 1000
+    output = cast(IO[bytes], disk)
+    with (open_session(router_config(endpoint)) as router,
+          open_session(client_config(endpoint)) as client,
+          Recorder(path, FLEET, client, open_output=lambda _: output) as recorder):
+        wait_alive(router, alive_key(FLEET, "recorder", "recorder"))
+        disk.gate.clear()
+        router.put(tick_key(FLEET), payload)
+        assert disk.stalled.wait(TIMEOUT_S)
+        for _ in range(sent):
+            router.put(tick_key(FLEET), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        assert _wait_until(lambda: recorder.stats.received == sent + 1)
+        assert recorder.stats.dropped == sent - queued
+        assert recorder.stats.dropped_bytes == (sent - queued) * len(payload)
+        disk.gate.set()
+    stats = recorder.stats
+    assert stats.invalid == queued + 1 and stats.kept + stats.dropped == stats.received
+    assert LogReader(path).recorder_counts() == stats.counts()

@@ -1,13 +1,15 @@
 """MCAP recordings by the project's contract, and everything that writes, reads, checks,
 copies or plays one back (floor 2, above the rest of ``bus``).
 
-One channel per key, JSON messages with jsonschema schemas generated from the pydantic
-models, zstd chunks. ``sequence`` is the message's ``seq``, ``publish_time`` its
-``stamp_ns`` and ``log_time`` the instant the recorder received it. The scenario of the
-run goes into the file both as a message on the fleet's scenario key and as a metadata
-record.
+One channel per key of the fleet's contract (one raw channel for everything else, the
+topic kept in each message: ``raw``), JSON messages with jsonschema schemas generated
+from the pydantic models, zstd chunks. ``sequence`` is the message's ``seq``,
+``publish_time`` its ``stamp_ns`` and ``log_time`` the instant the recorder received it.
+The scenario of the run goes into the file both as a message on the fleet's scenario key
+and as a metadata record.
 
 * ``writer``: ``LogWriter``, the file's names (profile, metadata keys).
+* ``raw``: the raw channel's envelope (topic, payload).
 * ``chunks``: a chunk's records, inflated within a bound set by its compressed size.
 * ``reader``: ``LogReader``, front to back, tolerating a file cut short or damaged.
 * ``salvage``: the records of a damaged file that check out, past the damage.
@@ -31,12 +33,14 @@ from bus.recording.integrity import (
     chunk_crcs_match,
     trusted_summary,
 )
+from bus.recording.raw import INVALID_METADATA_KEY, RAW_TOPIC, is_raw_channel
 from bus.recording.reader import LoggedMessage, LogReader, message_type_for_topic
 from bus.recording.writer import (
-    INVALID_METADATA_KEY,
     PROFILE,
+    RECORDER_METADATA,
     SCENARIO_METADATA,
     LogWriter,
+    RecorderCounts,
     default_log_path,
 )
 
@@ -48,6 +52,8 @@ __all__ = [
     "MCAP_MAGIC",
     "MCAP_READ_ERRORS",
     "PROFILE",
+    "RAW_TOPIC",
+    "RECORDER_METADATA",
     "RECORD_PREFIX_BYTES",
     "SCENARIO_METADATA",
     "InflateError",
@@ -56,12 +62,14 @@ __all__ = [
     "LogStatus",
     "LogWriter",
     "LoggedMessage",
+    "RecorderCounts",
     "TrustedSummary",
     "check_log_start",
     "chunk_crcs_match",
     "chunk_records",
     "default_log_path",
     "inflate_limit",
+    "is_raw_channel",
     "message_type_for_topic",
     "trusted_summary",
 ]

@@ -18,6 +18,7 @@ from bus.keys import parse_key
 from bus.messages import MESSAGE_TYPES, Message, decode, schema_name
 from bus.recording.chunks import InflateError, chunk_records
 from bus.recording.integrity import MCAP_MAGIC, MCAP_READ_ERRORS, LogStatus, read_outcome
+from bus.recording.raw import is_raw_channel, unwrap
 from bus.recording.salvage import Damage, salvage_records
 from bus.recording.writer import RECORDER_METADATA, SCENARIO_METADATA, RecorderCounts
 from robots.errors import LogError
@@ -48,7 +49,11 @@ def message_type_for_topic(topic: str) -> type[Message] | None:
 
 @dataclass(frozen=True)
 class LoggedMessage:
-    """One message as stored: its channel topic, schema name and raw JSON bytes."""
+    """One message as stored: its channel topic, schema name and raw JSON bytes.
+
+    ``raw`` marks a message of the raw channel (``bus.recording.raw``): its ``topic`` is
+    that channel's and its ``data`` the envelope; ``received()`` gives the topic it came
+    on and its bytes."""
 
     topic: str
     schema_name: str
@@ -57,6 +62,12 @@ class LoggedMessage:
     publish_time_ns: int
     sequence: int
     data: bytes
+    raw: bool = False
+
+    def received(self) -> tuple[str, bytes]:
+        """(topic, bytes) as the recorder received them: out of the envelope for a raw
+        message (raises ``LogError`` for a damaged one), as stored for any other."""
+        return unwrap(self.data) if self.raw else (self.topic, self.data)
 
     def decoded(self) -> BaseModel:
         """The message as its pydantic model (raises MessageError if it does not validate)."""
@@ -95,6 +106,7 @@ class LogReader:
         self.problem: str | None = None
         self.skip_damage = skip_damage
         self.damage: list[Damage] = []
+        self._raw_channels: set[int] = set()
         self.refused: str | None = None
         """Why the read stopped at a chunk that would inflate past its bound (without
         ``skip_damage``), else None: see ``check_not_refused``."""
@@ -165,12 +177,16 @@ class LogReader:
                 topic=channel.topic, schema_name=schema.name if schema else "",
                 channel_id=record.channel_id, log_time_ns=record.log_time,
                 publish_time_ns=record.publish_time, sequence=record.sequence,
-                data=bytes(record.data),
+                data=bytes(record.data), raw=record.channel_id in self._raw_channels,
             )
         if isinstance(record, Schema):
             self.schemas[record.id] = record
         elif isinstance(record, Channel):
             self.channels[record.id] = record
+            if is_raw_channel(record.metadata):
+                self._raw_channels.add(record.id)
+            else:
+                self._raw_channels.discard(record.id)
         elif isinstance(record, Metadata):
             self.metadata[record.name] = dict(record.metadata)
         return None

@@ -6,6 +6,12 @@ validates, writes and flushes at least every ``flush_interval_s``, so a crash lo
 most that much. On shutdown the queue is drained and the file finished with its
 summary and index, and the counts of what it received, wrote and dropped.
 
+No input can exhaust the file's channels: a channel is given only to a key of the
+fleet's contract (``bus.keys.parse_key`` knows it and a message type belongs to it) that
+carried a valid message, to at most ``MAX_CONTRACT_CHANNELS`` keys; everything else (bytes
+that are no valid message, a key off the contract, a valid message past the cap) goes to
+the file's one raw channel with its topic (``bus.recording.raw``), counted.
+
 Its memory is bounded whatever the input rate: the queue holds at most
 ``MAX_QUEUED_MESSAGES`` messages and ``MAX_QUEUED_BYTES`` bytes, and what arrives beyond
 that is dropped and counted (a flood on a fleet key, a writer slower than the bus). A
@@ -30,7 +36,7 @@ from typing import IO
 
 import zenoh
 
-from bus.keys import alive_key, fleet_pattern, settle_key
+from bus.keys import alive_key, fleet_pattern, parse_key, settle_key
 from bus.messages import MessageError, ScenarioMessage, decode
 from bus.recording.full_disk import FullDiskFile
 from bus.recording.reader import message_type_for_topic
@@ -39,9 +45,11 @@ from bus.session import ShutdownFlag, client_config, open_session, settle
 
 __all__ = [
     "EXIT_WRITE_FAILED",
+    "MAX_CONTRACT_CHANNELS",
     "MAX_QUEUED_BYTES",
     "MAX_QUEUED_MESSAGES",
     "TEST_DISK_BYTES_ENV",
+    "MessageSorter",
     "Recorder",
     "RecorderStats",
     "run_recorder",
@@ -54,6 +62,12 @@ MAX_QUEUED_MESSAGES = 200_000
 1 kHz; each costs some 200 bytes of bookkeeping beyond its payload)..."""
 MAX_QUEUED_BYTES = 32 * 1024 * 1024
 """...and their payload bytes, at most: beyond either bound what arrives is dropped."""
+MAX_CONTRACT_CHANNELS = 4096
+"""Keys that get a channel of their own, at most: a fleet has two per robot (state,
+command) and a handful more, so this holds 2,000 robots, far beyond the scenario's robot
+cap (``robots.scenario.DEFAULT_MAX_ROBOTS``), and stays far below the 65,535 channels an
+MCAP file can hold. A valid message on a key past it goes to the raw channel
+(``RecorderCounts.over_cap``)."""
 EXIT_WRITE_FAILED = 1
 """The recorder's exit status after a write error (a full disk, an I/O error)."""
 TEST_DISK_BYTES_ENV = "FORMATION_TEST_DISK_BYTES"
@@ -63,20 +77,91 @@ as a full disk does (``bus.recording.full_disk``). Read in ``run_recorder`` alon
 
 @dataclass
 class RecorderStats:
-    """Counts so far: messages received, written (``invalid`` of them kept raw because they
-    did not validate), and dropped because the queue was full."""
+    """Counts so far: messages received, written on their channel (``written``) or on the
+    raw channel (``invalid``: no valid message of a contract key; ``over_cap``: valid, on a
+    key past ``MAX_CONTRACT_CHANNELS``), and dropped because the queue was full.
+    ``per_topic`` counts the messages of each key with a channel (so it is bounded too)."""
 
     written: int = 0
     invalid: int = 0
+    over_cap: int = 0
     per_topic: dict[str, int] = field(default_factory=dict)
     received: int = 0
     dropped: int = 0
     dropped_bytes: int = 0
 
     def counts(self) -> RecorderCounts:
-        return RecorderCounts(received=self.received, written=self.written + self.invalid,
+        return RecorderCounts(received=self.received, written=self.kept,
                               invalid=self.invalid, dropped=self.dropped,
-                              dropped_bytes=self.dropped_bytes)
+                              dropped_bytes=self.dropped_bytes, over_cap=self.over_cap)
+
+    @property
+    def kept(self) -> int:
+        """Messages written to the file, on any channel."""
+        return self.written + self.invalid + self.over_cap
+
+    def summary(self) -> str:
+        """What was written and what went elsewhere, for the recorder's final line."""
+        raw = [f"{self.invalid} kept raw as invalid or off the contract"]
+        if self.over_cap:
+            raw.append(f"{self.over_cap} valid ones kept raw past the cap of "
+                       f"{MAX_CONTRACT_CHANNELS} channels")
+        dropped = f", {self.dropped} dropped (queue full)" if self.dropped else ""
+        return f"{self.kept} messages ({', '.join(raw)}){dropped}"
+
+
+class MessageSorter:
+    """Writes each message received into ``writer``: on its key's channel when the key is
+    of the fleet's contract, the bytes a valid message and the key within the channel cap;
+    on the raw channel otherwise. Counts into ``stats``; the first scenario message also
+    goes into the file's metadata.
+
+    The cap is ``MAX_CONTRACT_CHANNELS`` keys, but the keys of the scenario's own robots
+    (once its message has come) always get their channel: a stranger who fills the cap
+    with made-up robots cannot push a robot of the run onto the raw channel."""
+
+    def __init__(self, writer: LogWriter, stats: RecorderStats) -> None:
+        self._writer = writer
+        self.stats = stats
+        self._robots: frozenset[str] = frozenset()
+        self._scenario_stored = False
+
+    def write(self, topic: str, data: bytes, received_ns: int) -> None:
+        """Write ``data`` received on ``topic`` at ``received_ns`` (ns since the epoch)."""
+        model = message_type_for_topic(topic)
+        try:
+            if model is None:
+                raise MessageError(f"no message type for key {topic[:200]!r}")
+            message = decode(model, data)
+        except MessageError as exc:
+            self._writer.write_unparsed(topic, data, log_time_ns=received_ns)
+            self.stats.invalid += 1
+            if self.stats.invalid <= 10:
+                log.warning("kept an invalid message raw: %s", exc)
+            return
+        if isinstance(message, ScenarioMessage) and not self._scenario_stored:
+            self._writer.add_scenario(message.fleet, message.scenario)
+            self._scenario_stored = True
+            self._robots = frozenset(r.id for r in message.scenario.robots)
+        if not self._writer.has_channel(topic) and not self._room_for(topic):
+            self._writer.write_unparsed(topic, data, log_time_ns=received_ns)
+            self.stats.over_cap += 1
+            if self.stats.over_cap == 1:
+                log.warning("%d keys have a channel already: valid messages on any other key "
+                            "(%r first) are kept raw", MAX_CONTRACT_CHANNELS, topic[:200])
+            return
+        self._writer.write_raw(
+            topic, model, data, log_time_ns=received_ns,
+            publish_time_ns=message.stamp_ns, sequence=message.seq,
+        )
+        self.stats.written += 1
+        self.stats.per_topic[topic] = self.stats.per_topic.get(topic, 0) + 1
+
+    def _room_for(self, topic: str) -> bool:
+        if self._writer.channel_count < MAX_CONTRACT_CHANNELS:
+            return True
+        key = parse_key(topic)
+        return key is not None and key.name in self._robots
 
 
 class Recorder:
@@ -103,7 +188,6 @@ class Recorder:
         self._queued_bytes = 0
         self._count_lock = threading.Lock()
         self._session = session
-        self._scenario_stored = False
         self._stopped = False
         # Closed in reverse on stop: the token and the subscriber are undeclared, the
         # writer thread drains the queue and ends, the file is finished.
@@ -112,6 +196,7 @@ class Recorder:
                 self._writer = LogWriter(resources.enter_context(open_output(path)))
             else:
                 self._writer = LogWriter(path)
+            self._sorter = MessageSorter(self._writer, self.stats)
             resources.callback(self._finish_file)
             self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
             self._thread.start()
@@ -154,26 +239,7 @@ class Recorder:
         self._queue.put((str(sample.key_expr), data, received_ns))
 
     def _write(self, topic: str, data: bytes, received_ns: int) -> None:
-        model = message_type_for_topic(topic)
-        try:
-            if model is None:
-                raise MessageError(f"no message type for key {topic!r}")
-            message = decode(model, data)
-        except MessageError as exc:
-            self._writer.write_unparsed(topic, data, log_time_ns=received_ns)
-            self.stats.invalid += 1
-            if self.stats.invalid <= 10:
-                log.warning("kept an invalid message raw: %s", exc)
-            return
-        if isinstance(message, ScenarioMessage) and not self._scenario_stored:
-            self._writer.add_scenario(message.fleet, message.scenario)
-            self._scenario_stored = True
-        self._writer.write_raw(
-            topic, model, data, log_time_ns=received_ns,
-            publish_time_ns=message.stamp_ns, sequence=message.seq,
-        )
-        self.stats.written += 1
-        self.stats.per_topic[topic] = self.stats.per_topic.get(topic, 0) + 1
+        self._sorter.write(topic, data, received_ns)
 
     def _drain(self) -> None:
         try:
@@ -273,11 +339,8 @@ def run_recorder(
             if recorder.failed.is_set():
                 break
     stats = recorder.stats
-    dropped = f", {stats.dropped} dropped (queue full)" if stats.dropped else ""
     if recorder.failed.is_set():
-        log.error("stopped on a write error: %d messages written to %s%s",
-                  stats.written + stats.invalid, path, dropped)
+        log.error("stopped on a write error: written to %s: %s", path, stats.summary())
         return EXIT_WRITE_FAILED
-    log.info("finished %s: %d messages (%d kept raw as invalid)%s", path,
-             stats.written + stats.invalid, stats.invalid, dropped)
+    log.info("finished %s: %s", path, stats.summary())
     return 0

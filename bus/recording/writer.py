@@ -1,5 +1,6 @@
-"""Writing a formation recording: one channel per key, JSON messages with jsonschema
-schemas generated from the pydantic models, zstd chunks, the scenario as metadata."""
+"""Writing a formation recording: one channel per key of the fleet's contract, JSON
+messages with jsonschema schemas generated from the pydantic models, one raw channel for
+everything else (``bus.recording.raw``), zstd chunks, the scenario as metadata."""
 
 from __future__ import annotations
 
@@ -20,6 +21,14 @@ from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
 from bus.messages import schema_name
+from bus.recording.raw import (
+    INVALID_METADATA_KEY,
+    RAW_ENCODING,
+    RAW_ENVELOPE,
+    RAW_ENVELOPE_KEY,
+    RAW_TOPIC,
+    wrap,
+)
 from robots.scenario import Scenario
 
 __all__ = [
@@ -30,10 +39,6 @@ PROFILE = "formation"
 """The MCAP profile of every formation recording."""
 SCENARIO_METADATA = "formation.scenario"
 """Name of the metadata record that holds the run's fleet and scenario."""
-INVALID_METADATA_KEY = "formation.invalid"
-"""Channel metadata key marking bytes kept raw because they were not a valid message."""
-RAW_ENCODING = "application/octet-stream"
-"""Message encoding of the channels of such raw bytes (they have no schema)."""
 RECORDER_METADATA = "formation.recorder"
 """Name of the metadata record, written as the recorder finishes its file, that counts
 what it received, wrote and dropped (``RecorderCounts``)."""
@@ -42,13 +47,20 @@ what it received, wrote and dropped (``RecorderCounts``)."""
 @dataclass(frozen=True)
 class RecorderCounts:
     """What a recorder did with what reached it: messages received, written (``invalid``
-    of them kept raw) and dropped because its queue was full, with their bytes."""
+    and ``over_cap`` of them on the raw channel) and dropped because its queue was full,
+    with their bytes.
+
+    ``invalid`` are bytes that are no valid message of their key's kind, or that came on
+    a key outside the fleet's contract; ``over_cap`` are valid messages on a contract key
+    that came after ``MAX_CONTRACT_CHANNELS`` keys already had a channel. A file written
+    before ``over_cap`` was counted reads it as 0."""
 
     received: int
     written: int
     invalid: int
     dropped: int
     dropped_bytes: int
+    over_cap: int = 0
 
     def as_metadata(self) -> dict[str, str]:
         return {k: str(v) for k, v in asdict(self).items()}
@@ -114,6 +126,14 @@ class _PackedChunkIndexes:
 class LogWriter:
     """Writes a formation recording. Use as a context manager, or call ``close()``.
 
+    A message goes on the channel of its topic (``write``, ``write_raw``: registered on
+    first use) or, as bytes, on the one raw channel of the file (``write_unparsed``): the
+    topic it came on is kept inside each message, in the envelope of
+    ``bus.recording.raw`` (a uint32 length, the topic, the payload). How many topics get
+    a channel is the caller's to bound (``channel_count``): the recorder sends what it
+    will not give a channel to the raw channel, so a flood of distinct keys costs one
+    channel, not 65,535.
+
     ``chunk_size`` bounds how much a crash can lose between ``flush()`` calls; the
     recorder flushes on a timer as well.
     """
@@ -131,7 +151,7 @@ class LogWriter:
         self._writer.start(profile=PROFILE, library="formation")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._raw_channels: dict[str, int] = {}
+        self._raw_channel = 0
         self._closed = False
         self.message_count = 0
         self.invalid_count = 0
@@ -143,6 +163,15 @@ class LogWriter:
             self._schemas[name] = self._writer.register_schema(
                 name, SchemaEncoding.JSONSchema, data)
         return self._schemas[name]
+
+    @property
+    def channel_count(self) -> int:
+        """Channels of topics registered so far (the raw channel not included)."""
+        return len(self._channels)
+
+    def has_channel(self, topic: str) -> bool:
+        """Whether ``topic`` has a channel of its own already."""
+        return topic in self._channels
 
     def channel_id(self, topic: str, model: type[BaseModel]) -> int:
         """The channel for ``topic``, registered on first use with ``model``'s schema."""
@@ -170,15 +199,16 @@ class LogWriter:
         self.message_count += 1
 
     def write_unparsed(self, topic: str, data: bytes, *, log_time_ns: int) -> None:
-        """Keep bytes that arrived on ``topic`` but are not a valid message, on a channel of
-        their own without a schema, so that nothing received is lost and every schema'd
-        channel still validates."""
-        if topic not in self._raw_channels:
-            self._raw_channels[topic] = self._writer.register_channel(
-                topic, RAW_ENCODING, 0, {INVALID_METADATA_KEY: "true"}
-            )
+        """Keep bytes that arrived on ``topic`` (not a valid message, a key off the
+        fleet's contract, or one the caller gives no channel) on the raw channel, the topic
+        in each message's envelope: nothing received is lost, every schema'd channel still
+        validates, and any number of topics takes one channel."""
+        if not self._raw_channel:
+            self._raw_channel = self._writer.register_channel(
+                RAW_TOPIC, RAW_ENCODING, 0,
+                {INVALID_METADATA_KEY: "true", RAW_ENVELOPE_KEY: RAW_ENVELOPE})
         self._writer.add_message(
-            self._raw_channels[topic], log_time=log_time_ns, data=data,
+            self._raw_channel, log_time=log_time_ns, data=wrap(topic, data),
             publish_time=log_time_ns, sequence=0,
         )
         self.invalid_count += 1

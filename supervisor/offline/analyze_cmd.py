@@ -32,8 +32,10 @@ def run_analyze(
         print(f"warning: {log_path} was cut short ({why}); "
               f"analysing the {log.message_count:,} complete messages", file=sys.stderr)
     if log.invalid_messages:
-        print(f"warning: {log.invalid_messages:,} messages did not decode and were skipped",
-              file=sys.stderr)
+        raw = (f" ({log.raw_messages:,} of them kept raw by the recorder: bytes that were no "
+               "valid message, or keys off the fleet's contract)" if log.raw_messages else "")
+        print(f"warning: {log.invalid_messages:,} messages did not decode and were skipped"
+              f"{raw}", file=sys.stderr)
     name = report.scenario_name or "unknown scenario"
     print(f"{log_path}: {name}, {report.messages:,} messages, {len(log.robots)} robots",
           file=out)

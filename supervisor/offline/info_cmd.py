@@ -30,13 +30,16 @@ from bus.recording import (
     INVALID_METADATA_KEY,
     MCAP_READ_ERRORS,
     RECORD_PREFIX_BYTES,
+    RECORDER_METADATA,
     SCENARIO_METADATA,
     LogReader,
     LogStatus,
+    RecorderCounts,
     TrustedSummary,
     check_log_start,
     chunk_crcs_match,
     chunk_records,
+    is_raw_channel,
     trusted_summary,
 )
 from robots.errors import FormationError
@@ -75,6 +78,9 @@ class ChannelInfo(BaseModel):
     """``message_count`` over the log's duration; None for a log shorter than a nanosecond."""
     invalid: bool
     """Bytes kept raw because they were not a valid message (no schema, marked in metadata)."""
+    raw: bool = False
+    """The raw channel (``bus.recording.raw``): messages of any topic, each in an envelope
+    with the topic it came on (``invalid`` too)."""
 
 
 class RobotInfo(BaseModel):
@@ -125,6 +131,9 @@ class LogInfo(BaseModel):
     channels: list[ChannelInfo]
     metadata: list[str]
     """Names of the metadata records."""
+    recorder: RecorderCounts | None = None
+    """What the recorder received, kept (raw or not) and dropped, from its metadata
+    record; None for a file without one (cut short, or not written by a recorder)."""
     scenario_name: str | None
     scenario_source: ScenarioSource | None
     fleet: str | None
@@ -303,6 +312,7 @@ def _describe(path: Path, size: int, contents: _Contents) -> LogInfo:
             rate_msg_per_s=count / duration_s if duration_s else None,
             invalid=channel.schema_id == 0
             and channel.metadata.get(INVALID_METADATA_KEY) == "true",
+            raw=is_raw_channel(channel.metadata),
         ))
     channels.sort(key=lambda c: (c.topic, c.id))
     scenario = _scenario_of(contents)
@@ -333,10 +343,20 @@ def _describe(path: Path, size: int, contents: _Contents) -> LogInfo:
         start_utc=_utc(start) if wall and start is not None else None,
         end_utc=_utc(end) if wall and end is not None else None,
         channels=channels, metadata=sorted(contents.metadata),
+        recorder=(RecorderCounts.from_metadata(contents.metadata[RECORDER_METADATA])
+                  if RECORDER_METADATA in contents.metadata else None),
         scenario_name=scenario[1].name if scenario else None,
         scenario_source=scenario[2] if scenario else None,
         fleet=fleet, robots=robots, notes=contents.notes,
     )
+
+
+def _recorder_line(counts: RecorderCounts) -> str:
+    raw = f"{counts.invalid:,} invalid or off the contract"
+    if counts.over_cap:
+        raw += f", {counts.over_cap:,} past the channel cap"
+    return (f"received {counts.received:,}, wrote {counts.written:,} ({raw}, kept raw), "
+            f"dropped {counts.dropped:,} ({counts.dropped_bytes:,} B) with its queue full")
 
 
 def _utc(ns: int) -> str:
@@ -399,6 +419,8 @@ def _print_text(info: LogInfo, out: IO[str]) -> None:
         if info.scenario_source is None:
             role = "leader unknown"
         print(f"  {robot.id:<{width}}  {role}", file=out)
+    if info.recorder is not None:
+        line("Recorder", _recorder_line(info.recorder))
     line("Metadata", ", ".join(info.metadata) or "none")
     line("Channels", len(info.channels))
     if info.channels:
@@ -407,7 +429,8 @@ def _print_text(info: LogInfo, out: IO[str]) -> None:
         ew = max(len(c.message_encoding) for c in info.channels)
         for c in info.channels:
             rate = "-" if c.rate_msg_per_s is None else f"{c.rate_msg_per_s:.2f}"
-            flag = "  (invalid, kept raw)" if c.invalid else ""
+            flag = ("  (kept raw, each with its topic)" if c.raw
+                    else "  (invalid, kept raw)" if c.invalid else "")
             print(f"  {c.topic:<{tw}}  {c.schema_name or '-':<{sw}}  {c.message_encoding:<{ew}}"
                   f"  {c.message_count:>9,} msgs  {rate:>9} msg/s{flag}", file=out)
     for note in info.notes:

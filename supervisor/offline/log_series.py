@@ -216,6 +216,7 @@ class _Loader:
         self.start: StartMessage | None = None
         self.count = 0
         self.invalid = 0
+        self.raw = 0
         self._keys: dict[str, KeyInfo | None] = {}
         self._progress = progress
 
@@ -225,6 +226,10 @@ class _Loader:
             self._progress(self.count)
         if not (msg.log_time_ns < _I64 and msg.publish_time_ns < _I64):
             self.invalid += 1  # valid MCAP (uint64) but past any clock this project writes
+            return
+        if msg.raw:  # the raw channel: bytes of any topic, not one message kind
+            self.invalid += 1
+            self.raw += 1
             return
         columns = self.topics.get((msg.topic, msg.schema_name))
         if columns is None:
@@ -296,6 +301,7 @@ def load_series(
         fleet=None if stored is None else stored[0],
         message_count=loader.count,
         invalid_messages=loader.invalid,
+        raw_messages=loader.raw,
         truncated=reader.truncated,
         problem=reader.problem,
     )

@@ -9,13 +9,18 @@ publisher and every other key goes out with a plain put (zenoh's declarations gr
 quadratically: 65,535 of them took 15 minutes); a key longer than ``MAX_KEY_BYTES`` or
 that zenoh refuses is skipped and counted; and SIGINT/SIGTERM ends it between two
 messages, whether paced or not, and while the file is read.
+
+Messages of the raw channel (``bus.recording.raw``) go out on the topic each came on, as
+the recorder received them (so a replay reproduces a flood as well as a run), under the
+same key checks as every other; a damaged envelope is skipped and counted.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -27,10 +32,11 @@ from bus.presence import running_fleets
 from bus.recording import LoggedMessage, LogReader
 from bus.recording.replay import ReplayError, ReplayPlan, replay
 from bus.session import ShutdownFlag, client_config, open_session
+from robots.errors import LogError
 from supervisor.offline.progress import Progress
 
-__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS", "run_replay",
-           "target_fleets"]
+__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS",
+           "received_messages", "run_replay", "target_fleets"]
 
 EXIT_INTERRUPTED = 130
 """SIGINT/SIGTERM ended the replay (128 + SIGINT)."""
@@ -99,13 +105,31 @@ class _Sender:
         return f"warning: skipped {' and '.join(parts)}" if parts else None
 
 
-def _read_all(reader: LogReader, shutdown: ShutdownFlag) -> list[LoggedMessage]:
-    messages = []
-    for m in reader.messages():
-        if shutdown.requested:
-            raise _ShutdownRequestedError
-        messages.append(m)
-    return messages
+def received_messages(messages: Iterable[LoggedMessage]) -> tuple[list[LoggedMessage], int]:
+    """``messages`` with each raw one on the topic it came on, with its bytes
+    (``LoggedMessage.received``); and how many raw ones had a damaged envelope (left out)."""
+    kept = []
+    damaged = 0
+    for m in messages:
+        if m.raw:
+            try:
+                topic, data = m.received()
+            except LogError:
+                damaged += 1
+                continue
+            m = dataclasses.replace(m, topic=topic, data=data, raw=False)
+        kept.append(m)
+    return kept, damaged
+
+
+def _read_all(reader: LogReader, shutdown: ShutdownFlag) -> tuple[list[LoggedMessage], int]:
+    def until_shutdown() -> Iterator[LoggedMessage]:
+        for m in reader.messages():
+            if shutdown.requested:
+                raise _ShutdownRequestedError
+            yield m
+
+    return received_messages(until_shutdown())
 
 
 def target_fleets(plan: ReplayPlan) -> list[str]:
@@ -158,11 +182,14 @@ def run_replay(
     shutdown = ShutdownFlag()
     reader = LogReader(log_path)
     try:
-        messages = _read_all(reader, shutdown)
+        messages, damaged = _read_all(reader, shutdown)
     except _ShutdownRequestedError:
         print(f"formation replay: interrupted while reading {log_path}", file=sys.stderr)
         return EXIT_INTERRUPTED
     reader.check_not_refused()
+    if damaged:
+        print(f"warning: skipped {damaged:,} raw messages whose envelope is damaged (no "
+              "topic to put them on)", file=sys.stderr)
     if reader.truncated:
         print(f"warning: {log_path} was cut short ({reader.problem}); replaying its "
               f"{len(messages)} complete messages", file=sys.stderr)

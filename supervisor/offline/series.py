@@ -92,6 +92,9 @@ class LoadedLog:
     invalid_messages: int
     truncated: bool
     problem: str | None
+    raw_messages: int = 0
+    """Of ``invalid_messages``, those the recorder kept raw (bytes that were no valid
+    message, keys off the fleet's contract: ``bus.recording.raw``)."""
 
 
 def fill_true_errors(robots: dict[str, RobotSeries], scenario: Scenario) -> None:
