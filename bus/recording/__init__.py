@@ -10,6 +10,7 @@ and as a metadata record.
 
 * ``writer``: ``LogWriter``, the file's names (profile, metadata keys).
 * ``raw``: the raw channel's envelope (topic, payload).
+* ``heap``: the recorder process's C heap kept from creeping up (glibc thresholds, trim).
 * ``chunks``: a chunk's records, inflated within a bound set by its compressed size.
 * ``reader``: ``LogReader``, front to back, tolerating a file cut short or damaged.
 * ``salvage``: the records of a damaged file that check out, past the damage.

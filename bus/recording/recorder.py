@@ -39,6 +39,7 @@ import zenoh
 from bus.keys import alive_key, fleet_pattern, parse_key, settle_key
 from bus.messages import MessageError, ScenarioMessage, decode
 from bus.recording.full_disk import FullDiskFile
+from bus.recording.heap import pin_malloc_thresholds, release_free_memory
 from bus.recording.reader import message_type_for_topic
 from bus.recording.writer import LogWriter, RecorderCounts
 from bus.session import ShutdownFlag, client_config, open_session, settle
@@ -268,6 +269,7 @@ class Recorder:
             now = time.monotonic()
             if now - last_flush >= self._flush_interval_s:
                 self._writer.flush()
+                release_free_memory()  # the chunk's buffers, back to the system
                 last_flush = now
 
     def _end_drain(self) -> None:
@@ -329,6 +331,7 @@ def run_recorder(
     """Record until SIGINT/SIGTERM or a write error, then finish the file; returns an exit
     code (``EXIT_WRITE_FAILED`` after a write error)."""
     shutdown = ShutdownFlag()
+    pin_malloc_thresholds()  # its memory flat in a long run (bus.recording.heap)
     path.parent.mkdir(parents=True, exist_ok=True)
     config = client_config(connect, extra_config=zenoh_config)
     with (open_session(config, shutdown) as session,
