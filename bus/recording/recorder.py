@@ -14,7 +14,8 @@ the file's one raw channel with its topic (``bus.recording.raw``), counted.
 
 Its memory is bounded whatever the input rate: the queue holds at most
 ``MAX_QUEUED_MESSAGES`` messages and ``MAX_QUEUED_BYTES`` bytes, and what arrives beyond
-that is dropped and counted (a flood on a fleet key, a writer slower than the bus). A
+that is dropped and counted (a flood on a fleet key, a writer slower than the bus). Its
+C heap is kept from creeping up in a long run (``bus.recording.heap``). A
 write error (a full disk, an I/O error) stops it at once with one line: the file keeps
 its complete chunks and reads as truncated, ``formation repair`` makes it whole, and the
 process exits 1.
