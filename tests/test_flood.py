@@ -120,3 +120,4 @@ def test_a_garbage_flood_on_the_leaders_key_keeps_the_formation_and_the_recorder
     assert counts is not None
     assert counts.written + counts.dropped == counts.received
     assert counts.invalid > 0
+    assert f"the recorder kept {counts.invalid + counts.over_cap} messages on its raw" in out

@@ -914,6 +914,10 @@ def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: Tex
     if counts is not None and counts.dropped:
         print(f"the recorder dropped {counts.dropped} of the {counts.received} messages it "
               f"received (its queue was full)", file=out)
+    if counts is not None and (counts.invalid or counts.over_cap):
+        print(f"the recorder kept {counts.invalid + counts.over_cap} messages on its raw "
+              f"channel: {counts.invalid} invalid or off the fleet's keys, {counts.over_cap} "
+              "valid past its channel cap (formation info shows them)", file=out)
     starved = starved_followers(log, scenario)
     print_warnings(report.model_copy(update={"starved": starved}), out)
     print(f"recording: {record}", file=out)
