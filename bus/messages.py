@@ -221,6 +221,9 @@ class RobotStatus(_Wire):
     rejected_messages: Annotated[int, Field(ge=0)] = 0
     age_s: Finite | None = None
     """Wall-clock age of the newest state the supervisor has from this robot."""
+    host: Name | None = None
+    """The scenario's host this robot runs on (None: a fleet of one host, or a status
+    from before hosts)."""
 
 
 class FleetStatus(_Wire):

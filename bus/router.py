@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 from bus.session import ShutdownFlag, open_session, router_config
@@ -12,11 +13,15 @@ __all__ = ["run_router"]
 log = logging.getLogger("formation.router")
 
 
-def run_router(listen: str, *, zenoh_config: Path | None = None) -> int:
-    """Route until SIGINT/SIGTERM; returns an exit code."""
+def run_router(listen: str, *, zenoh_config: Path | None = None,
+               connect: Sequence[str] = ()) -> int:
+    """Route until SIGINT/SIGTERM, linked to the routers at ``connect``; returns an exit
+    code."""
     shutdown = ShutdownFlag()
-    with open_session(router_config(listen, extra_config=zenoh_config), shutdown) as session:
-        log.info("router %s listening on %s", session.zid(), listen)
+    config = router_config(listen, extra_config=zenoh_config, connect=connect)
+    with open_session(config, shutdown) as session:
+        log.info("router %s listening on %s%s", session.zid(), listen,
+                 f", linked to {', '.join(connect)}" if connect else "")
         while not shutdown.wait(1.0):
             pass
     return 0

@@ -17,7 +17,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
@@ -108,11 +108,18 @@ def _endpoint(text: str) -> str:
 
 def router_config(
     listen: str = DEFAULT_ENDPOINT, *, lease_ms: int = DEFAULT_LEASE_MS,
-    extra_config: Path | None = None,
+    extra_config: Path | None = None, connect: Sequence[str] = (),
 ) -> zenoh.Config:
-    """A router listening on ``listen`` (e.g. ``tcp/127.0.0.1:7447``)."""
+    """A router listening on ``listen`` (e.g. ``tcp/127.0.0.1:7447``) and linked to the
+    routers at ``connect`` (other hosts' routers: it starts without them and keeps trying
+    until they answer)."""
     config = _base("router", lease_ms, extra_config)
     _insert(config, "listen/endpoints", [_endpoint(listen)])
+    if connect:
+        _insert(config, "connect/endpoints", [_endpoint(c) for c in connect])
+        _insert(config, "connect/exit_on_failure", False)
+        _insert(config, "connect/retry",
+                {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2})
     _insert(config, "timestamping/enabled", True)
     _insert(config, "transport/unicast/accept_pending", ACCEPT_PENDING)
     _insert(config, "transport/unicast/accept_timeout", ACCEPT_TIMEOUT_MS)

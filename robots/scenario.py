@@ -14,8 +14,16 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
 
+from robots.endpoints import EndpointError, check_endpoint
 from robots.errors import ScenarioError
 from robots.ids import ID_PATTERN
 from robots.reference import (
@@ -29,11 +37,13 @@ __all__ = [
     "DEFAULT_MAX_ROBOTS",
     "LOCKSTEP_WINDOW_TICKS",
     "MAX_COMMANDS",
+    "MAX_HOSTS",
     "MAX_NESTING",
     "MAX_SCENARIO_BYTES",
     "CircleTrajectory",
     "CommandConfig",
     "FigureEightTrajectory",
+    "HostConfig",
     "InitialErrorConfig",
     "LineTrajectory",
     "NetworkConfig",
@@ -61,6 +71,8 @@ DEFAULT_MAX_ROBOTS = 128
 each is an OS process of about 25 MB; 10,000 took 4.9 GB in 20 s."""
 MAX_COMMANDS = 10_000
 """Most scheduled commands a scenario may hold (one every 0.36 s for an hour)."""
+MAX_HOSTS = 1000
+"""Most ``[[hosts]]`` a scenario may name."""
 MAX_NESTING = 64
 """Deepest a scenario's keys and values may nest (a dotted key's parts, tables, arrays):
 a scenario needs 4; ``tomllib`` takes time and memory quadratic in a dotted key's
@@ -162,6 +174,8 @@ class RobotConfig(_Strict):
     """What ``formation run`` does when this robot's process dies: a restarted robot
     rejoins from the state it last published."""
     max_restarts: Annotated[int, Field(ge=0, le=1000)] = 3
+    host: RobotId | None = None
+    """The ``[[hosts]]`` entry this robot runs on; default the first host."""
 
     @model_validator(mode="after")
     def _consistent(self) -> RobotConfig:
@@ -187,6 +201,29 @@ class RouterConfig(_Strict):
 
     restart: Literal["never", "on-failure"] = "never"
     max_restarts: Annotated[int, Field(ge=0, le=1000)] = 3
+
+
+def _endpoint(text: str) -> str:
+    try:
+        return check_endpoint(text)
+    except EndpointError as exc:
+        raise ValueError(f"not an endpoint: {exc}") from None
+
+
+Endpoint = Annotated[str, AfterValidator(_endpoint)]
+
+
+class HostConfig(_Strict):
+    """One machine of the fleet: its router listens on ``listen`` and connects to the
+    routers of other hosts at ``connect``; the host's own processes are its router's
+    clients."""
+
+    name: RobotId
+    listen: Endpoint
+    """Where this host's router listens, e.g. ``tcp/0.0.0.0:7447``."""
+    connect: Annotated[list[Endpoint], Field(max_length=MAX_HOSTS)] = Field(
+        default_factory=list)
+    """Routers of other hosts this one connects to, as this host reaches them."""
 
 
 class CommandConfig(_Strict):
@@ -231,6 +268,11 @@ class Scenario(_Strict):
     secure: bool = False
     """Launch with access control (as ``formation run --secure``)."""
     robot: RobotDefaults = RobotDefaults()
+    hosts: Annotated[list[HostConfig], Field(max_length=MAX_HOSTS)] = Field(default_factory=list)
+    """The machines of the fleet, each with its own router; none: one host, as
+    ``formation run --listen`` says."""
+    supervisor_host: RobotId | None = None
+    """The host whose launcher runs the supervisor and the recorder; default the first."""
     robots: Annotated[list[RobotConfig], Field(min_length=1)] = Field(
         default_factory=_paper_robots
     )
@@ -267,6 +309,57 @@ class Scenario(_Strict):
                     f"commands[{i}].robot: {c.robot!r} has no leader; expected a follower"
                 )
         return self
+
+    @model_validator(mode="after")
+    def _hosts_are_known(self) -> Scenario:
+        names: dict[str, int] = {}
+        for i, h in enumerate(self.hosts):
+            if h.name in names:
+                raise ValueError(
+                    f"hosts[{i}].name: duplicate host {h.name!r} (also hosts[{names[h.name]}])")
+            names[h.name] = i
+
+        def known(field: str, name: str) -> None:
+            if not names:
+                raise ValueError(f"{field}: {name!r} is not a host; the file has no [[hosts]]")
+            if name not in names:
+                raise ValueError(f"{field}: {name!r} is not a host; expected one of "
+                                 f"{', '.join(sorted(names))}")
+
+        if self.supervisor_host is not None:
+            known("supervisor_host", self.supervisor_host)
+        for i, r in enumerate(self.robots):
+            if r.host is not None:
+                known(f"robots[{i}].host", r.host)
+        return self
+
+    def host_names(self) -> list[str]:
+        """The hosts in file order; empty for a file without ``[[hosts]]``."""
+        return [h.name for h in self.hosts]
+
+    def host_by_name(self, name: str) -> HostConfig:
+        for h in self.hosts:
+            if h.name == name:
+                return h
+        raise KeyError(name)
+
+    def host_of(self, robot_id: str) -> str | None:
+        """The host ``robot_id`` runs on (its ``host``, else the first host); None for a
+        file without ``[[hosts]]``."""
+        if not self.hosts:
+            return None
+        return self.robot_by_id(robot_id).host or self.hosts[0].name
+
+    def robots_on(self, host: str) -> list[str]:
+        """The ids of the robots of ``host``, in file order."""
+        return [r.id for r in self.robots if self.host_of(r.id) == host]
+
+    def effective_supervisor_host(self) -> str | None:
+        """The host of the supervisor and recorder: ``supervisor_host``, else the first
+        host; None for a file without ``[[hosts]]``."""
+        if not self.hosts:
+            return None
+        return self.supervisor_host or self.hosts[0].name
 
     def robot_by_id(self, robot_id: str) -> RobotConfig:
         for r in self.robots:

@@ -104,7 +104,7 @@ def _fleet_of(args: argparse.Namespace, scenario_name: str) -> str:
 def _cmd_router(args: argparse.Namespace) -> int:
     from bus.router import run_router
 
-    return run_router(args.listen, zenoh_config=args.zenoh_config)
+    return run_router(args.listen, zenoh_config=args.zenoh_config, connect=args.connect)
 
 
 def _cmd_robot(args: argparse.Namespace) -> int:
@@ -159,7 +159,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     return run_fleet(LaunchOptions(
         scenario_path=args.scenario, duration_s=args.duration_s, recording_path=args.record,
-        lockstep=args.lockstep, listen=args.listen, zenoh_config=args.zenoh_config,
+        lockstep=args.lockstep, listen=args.listen, host=args.host,
+        zenoh_config=args.zenoh_config,
         quiet=args.quiet, secure=args.secure, foxglove=args.foxglove,
         **({} if args.max_robots is None else {"max_robots": args.max_robots}),
     ))
@@ -339,8 +340,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recording to write (default: logs/<fleet>-<UTC>.mcap)")
     p.add_argument("--lockstep", action="store_true",
                    help="the supervisor advances ticks; equals simulate --sampled")
-    p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT", type=_endpoint,
-                   help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--listen", metavar="ENDPOINT", type=_endpoint,
+                   help=f"router endpoint of a fleet without [[hosts]] (default "
+                        f"{DEFAULT_ENDPOINT})")
+    p.add_argument("--host", metavar="NAME",
+                   help="start only this host of the scenario's [[hosts]]: its router and "
+                        "its processes (default: every host, here)")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.add_argument("--secure", action="store_true",
                    help="the router admits only this run's processes, each to its own keys")
@@ -355,6 +360,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="a zenoh router for the fleet")
     p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT", type=_endpoint,
                    help=f"endpoint to listen on (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   type=_endpoint, help="another host's router to link to (repeatable)")
     network(p, connect=False)
     p.set_defaults(func=_cmd_router)
 

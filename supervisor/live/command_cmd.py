@@ -179,18 +179,26 @@ def ask_supervisor(action: str, options: Mapping[str, Any], *, fleet: str, conne
 
 
 def print_status(status: FleetStatus, out: TextIO) -> None:
-    """The fleet's health as a table, one robot a line."""
+    """The fleet's health as a table, one robot a line; a ``host`` column when the fleet
+    spans hosts."""
     mode = "lockstep" if status.lockstep else "real time"
     state = f"{mode}, t = {status.sim_time_s:.2f} s" if status.started else "not started"
     print(f"fleet {status.fleet!r}: {state}", file=out)
     width = max(5, *(len(r.robot_id) for r in status.robots))
-    print(f"{'robot':<{width}}  {'alive':<5}  {'mode':<8}  {'leader':<{width}}  {'l* m':>6}  "
+    hosts = [r.host or "-" for r in status.robots]
+    host_width = max([4, *map(len, hosts)]) if any(r.host for r in status.robots) else 0
+
+    def host_cell(text: str) -> str:
+        return f"{text:<{host_width}}  " if host_width else ""
+
+    print(f"{'robot':<{width}}  {host_cell('host')}{'alive':<5}  {'mode':<8}  "
+          f"{'leader':<{width}}  {'l* m':>6}  "
           f"{'phi* deg':>8}  {'error mm':>8}  {'age s':>6}  {'rejected':>8}", file=out)
-    for r in status.robots:
+    for r, host in zip(status.robots, hosts, strict=True):
         ref = r.reference
         print(
-            f"{r.robot_id:<{width}}  {'yes' if r.alive else 'NO':<5}  {r.mode or '-':<8}  "
-            f"{r.leader or '-':<{width}}  "
+            f"{r.robot_id:<{width}}  {host_cell(host)}{'yes' if r.alive else 'NO':<5}  "
+            f"{r.mode or '-':<8}  {r.leader or '-':<{width}}  "
             f"{'-' if ref is None else f'{ref.l_m:.3f}':>6}  "
             f"{'-' if ref is None else f'{math.degrees(ref.phi_rad):.1f}':>8}  "
             f"{'-' if r.position_error_m is None else f'{1000 * r.position_error_m:.2f}':>8}  "

@@ -484,6 +484,7 @@ class Supervisor:
                     position_error_m=err,
                     rejected_messages=0 if st is None else st.rejected_messages,
                     age_s=None if st is None else (now - self.known.received_ns[rid]) / 1e9,
+                    host=self.scenario.host_of(rid),
                 ))
             self._status_seq += 1
             return FleetStatus(seq=self._status_seq, stamp_ns=now, fleet=self.fleet,

@@ -52,6 +52,7 @@ from robots.scenario import DEFAULT_MAX_ROBOTS, Scenario, load_scenario, tick_co
 from supervisor.live.policy import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_OK,
     Action,
     EndedChild,
     RestartRule,
@@ -61,7 +62,8 @@ from supervisor.live.policy import (
     run_exit_code,
 )
 
-__all__ = ["LaunchError", "LaunchOptions", "progress_line", "run_fleet", "summary_line"]
+__all__ = ["HostLayout", "LaunchError", "LaunchOptions", "RouterPlan", "host_layout",
+           "local_endpoint", "progress_line", "run_fleet", "summary_line"]
 
 STOP_GRACE_S = 3.0
 """How long a child may take to exit after SIGTERM/SIGINT before it is killed."""
@@ -104,7 +106,11 @@ class LaunchOptions:
     duration_s: float | None = None
     recording_path: Path | None = None
     lockstep: bool = False
-    listen: str = "tcp/127.0.0.1:7447"
+    listen: str | None = None
+    """The router's endpoint for a scenario without ``[[hosts]]`` (None:
+    ``tcp/127.0.0.1:7447``); with hosts the file says where each router listens."""
+    host: str | None = None
+    """Run only this host of the scenario's ``[[hosts]]`` (None: every host, here)."""
     zenoh_config: Path | None = None
     quiet: bool = False
     secure: bool = False
@@ -112,6 +118,100 @@ class LaunchOptions:
     """``HOST:PORT`` of a live view for Foxglove to start as one more child, or None."""
     max_robots: int = DEFAULT_MAX_ROBOTS
     out: TextIO = field(default_factory=lambda: sys.stdout)
+
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+"""The router's endpoint of a fleet of one host unless ``--listen`` says otherwise."""
+
+SUPERVISOR_TIMEOUT_S = 60.0
+"""How long a launcher of a host without the supervisor waits to see it (the supervisor
+itself waits this long for every robot of every host)."""
+
+
+@dataclass(frozen=True)
+class RouterPlan:
+    """One router this launcher starts: its host (None for a fleet of one host), where it
+    listens, the other hosts' routers it links to, and the endpoint its host's own
+    processes connect to."""
+
+    host: str | None
+    listen: str
+    connect: tuple[str, ...]
+    local: str
+
+
+@dataclass(frozen=True)
+class HostLayout:
+    """Where one launcher's processes go: the routers it starts, the router each of its
+    robots is a client of (by robot id, its own robots only), the router of the
+    supervisor and recorder (None: they run on another host's launcher), and the router
+    its own session watches the fleet through."""
+
+    routers: tuple[RouterPlan, ...]
+    robot_endpoints: dict[str, str]
+    supervisor_endpoint: str | None
+    launcher_endpoint: str
+    supervisor_host: str | None = None
+
+    @property
+    def runs_supervisor(self) -> bool:
+        return self.supervisor_endpoint is not None
+
+
+def local_endpoint(listen: str) -> str:
+    """The endpoint a process on the same machine connects to for a router listening on
+    ``listen``: a wildcard address (``0.0.0.0``, ``[::]``) becomes the loopback one."""
+    proto, _, address = listen.partition("/")
+    host, colon, rest = address.partition(":") if not address.startswith("[") else (
+        address[:address.index("]") + 1], ":", address[address.index("]") + 2:])
+    wildcard = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
+    if colon and host in wildcard:
+        return f"{proto}/{wildcard[host]}:{rest}"
+    return listen
+
+
+def host_layout(scenario: Scenario, host: str | None, listen: str | None) -> HostLayout:
+    """The layout of a launcher of ``scenario`` running ``host`` (None: every host on this
+    machine, a rehearsal of the deployment); ``listen`` is ``--listen``, for a scenario
+    without ``[[hosts]]`` only. Raises ``LaunchError`` naming what does not fit."""
+    if not scenario.hosts:
+        if host is not None:
+            raise LaunchError(f"--host {host!r}: the scenario has no [[hosts]]")
+        endpoint = listen or DEFAULT_LISTEN
+        router = RouterPlan(None, endpoint, (), endpoint)
+        return HostLayout((router,), {r.id: endpoint for r in scenario.robots}, endpoint,
+                          endpoint)
+    if listen is not None:
+        raise LaunchError(f"--listen {listen}: the scenario's [[hosts]] say where each router "
+                          "listens; leave --listen out")
+    names = scenario.host_names()
+    if host is not None and host not in names:
+        raise LaunchError(f"--host {host!r}: not a host of the scenario; expected one of "
+                          f"{', '.join(names)}")
+    here = [host] if host is not None else names
+    routers = tuple(RouterPlan(h.name, h.listen, tuple(h.connect), local_endpoint(h.listen))
+                    for h in scenario.hosts if h.name in here)
+    _check_ports_apart(routers)
+    local = {r.host: r.local for r in routers}
+    sup_host = scenario.effective_supervisor_host()
+    robots = {r.id: local[h] for r in scenario.robots
+              if (h := scenario.host_of(r.id)) in local}
+    sup = local.get(sup_host)
+    return HostLayout(routers, robots, sup, sup if sup is not None else routers[0].local,
+                      sup_host)
+
+
+def _check_ports_apart(routers: tuple[RouterPlan, ...]) -> None:
+    """Routers started on one machine need an endpoint each."""
+    seen: dict[str, str | None] = {}
+    for r in routers:
+        proto, _, address = r.local.partition("/")
+        port = f"{proto}/{address.rpartition(':')[2]}"
+        if port in seen:
+            raise LaunchError(
+                f"hosts {seen[port]!r} and {r.host!r} both listen on {r.listen}: a rehearsal "
+                "on one machine needs a port each (or run one host with --host NAME)")
+        seen[port] = r.host
 
 
 @dataclass(frozen=True)
@@ -125,6 +225,7 @@ class _Run:
     duration_s: float
     recording_path: Path
     secure_configs: dict[str, Path]
+    layout: HostLayout
     secure_folder: SecureFolder | None = None
 
     def zenoh_config(self, process_name: str, default: Path | None) -> Path | None:
@@ -601,28 +702,39 @@ def _report_death(child: _Child, out: TextIO) -> None:
         print(f"  | {line}", file=out)
 
 
-def _child_plans(opts: LaunchOptions, scenario: Scenario, recording_path: Path
-                 ) -> list[_ChildPlan]:
-    """Every child of the run, in the order they start: router, recorder, supervisor,
-    then the robots."""
+def _child_plans(opts: LaunchOptions, scenario: Scenario, recording_path: Path,
+                 layout: HostLayout | None = None) -> list[_ChildPlan]:
+    """Every child of this launcher, in the order they start: its routers, the recorder
+    and supervisor (on their host), then its robots; ``layout`` defaults to the one
+    ``opts`` ask for."""
+    if layout is None:
+        layout = host_layout(scenario, opts.host, opts.listen)
     scen = [str(opts.scenario_path)] if opts.scenario_path is not None else []
-    connect = ["--connect", opts.listen]
-    sup = ["supervisor", *scen, *connect, "--wait-for-recorder"]
-    if opts.lockstep:
-        sup.append("--lockstep")
-    if opts.duration_s is not None:
-        sup += ["--duration-s", repr(opts.duration_s)]
-    plans = [
-        _ChildPlan("router", "router", "router", ["router", "--listen", opts.listen]),
-        _ChildPlan("recorder", "recorder", "recorder",
-                   ["record", str(recording_path), "--fleet", scenario.name, *connect]),
-        _ChildPlan("supervisor", "supervisor", "supervisor", sup),
-    ]
+    plans = []
+    for router in layout.routers:
+        name = "router" if router.host is None else f"router-{router.host}"
+        links = [arg for c in router.connect for arg in ("--connect", c)]
+        plans.append(_ChildPlan("router", router.host or "router", name,
+                                ["router", "--listen", router.listen, *links]))
+    if layout.supervisor_endpoint is not None:
+        connect = ["--connect", layout.supervisor_endpoint]
+        sup = ["supervisor", *scen, *connect, "--wait-for-recorder"]
+        if opts.lockstep:
+            sup.append("--lockstep")
+        if opts.duration_s is not None:
+            sup += ["--duration-s", repr(opts.duration_s)]
+        plans += [
+            _ChildPlan("recorder", "recorder", "recorder",
+                       ["record", str(recording_path), "--fleet", scenario.name, *connect]),
+            _ChildPlan("supervisor", "supervisor", "supervisor", sup),
+        ]
     for r in scenario.robots:
-        plans.append(_ChildPlan("robot", r.id, f"robot-{r.id}",
-                                ["robot", *scen, "--id", r.id, *connect]))
-    if opts.foxglove is not None:
-        view = ["view", *scen, "--fleet", scenario.name, *connect, "--foxglove", opts.foxglove]
+        if (endpoint := layout.robot_endpoints.get(r.id)) is not None:
+            plans.append(_ChildPlan("robot", r.id, f"robot-{r.id}",
+                                    ["robot", *scen, "--id", r.id, "--connect", endpoint]))
+    if opts.foxglove is not None and layout.supervisor_endpoint is not None:
+        view = ["view", *scen, "--fleet", scenario.name,
+                "--connect", layout.supervisor_endpoint, "--foxglove", opts.foxglove]
         if opts.secure or scenario.secure:
             view.append("--receive-only")
         plans.append(_ChildPlan("view", "view", "view", view))
@@ -632,13 +744,19 @@ def _child_plans(opts: LaunchOptions, scenario: Scenario, recording_path: Path
 def _resolve(opts: LaunchOptions) -> _Run:
     """The run ``opts`` ask for; writes the ``--secure`` config files, if asked."""
     scenario = load_scenario(opts.scenario_path, max_robots=opts.max_robots)
+    layout = host_layout(scenario, opts.host, opts.listen)
     secure = opts.secure or scenario.secure
+    if secure and scenario.hosts:
+        raise LaunchError("--secure: access control across [[hosts]] is not built yet; "
+                          "run without --secure (or without [[hosts]])")
+    listen = layout.routers[0].listen
     # With --secure, --zenoh-config gives only the TLS settings every process shares.
     tls = tls_settings(opts.zenoh_config) if secure and opts.zenoh_config is not None else {}
-    if secure and (why := insecure_endpoint_reason(opts.listen, tls=bool(tls))) is not None:
+    if secure and (why := insecure_endpoint_reason(listen, tls=bool(tls))) is not None:
         raise LaunchError(f"--secure: {why}; listen on 127.0.0.1, or use a tls/ endpoint "
                           "with TLS settings in --zenoh-config")
-    _check_listen(opts.listen)
+    for router in layout.routers:
+        _check_listen(router.listen)
     if opts.foxglove is not None:
         check_address(opts.foxglove)
     duration_s = opts.duration_s if opts.duration_s is not None else scenario.duration_s
@@ -646,7 +764,7 @@ def _resolve(opts: LaunchOptions) -> _Run:
                       else default_log_path(scenario.name))
     recording_path.parent.mkdir(parents=True, exist_ok=True)
     if not secure:
-        return _Run(scenario, duration_s, recording_path, {})
+        return _Run(scenario, duration_s, recording_path, {}, layout)
     ids = FleetIdentities.generate([r.id for r in scenario.robots])
     folder = SecureFolder(recording_path.with_name(f"{recording_path.stem}.secure"))
     try:
@@ -655,16 +773,25 @@ def _resolve(opts: LaunchOptions) -> _Run:
     except BaseException:
         folder.remove()
         raise
-    return _Run(scenario, duration_s, recording_path, configs, folder)
+    return _Run(scenario, duration_s, recording_path, configs, layout, folder)
 
 
 def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
     """Start every child and say what was started."""
-    for plan in _child_plans(opts, run.scenario, run.recording_path):
+    layout = run.layout
+    for plan in _child_plans(opts, run.scenario, run.recording_path, layout):
         fleet.spawn(plan, run.zenoh_config(plan.process_name, opts.zenoh_config))
-    print(f"fleet {run.scenario.name!r}: {len(run.scenario.robots)} robots, "
-          f"{'lockstep' if opts.lockstep else 'real time'}, {run.duration_s:g} s, router "
-          f"{opts.listen}; logs beside {run.recording_path}", file=opts.out)
+    routers = ", ".join(r.listen if r.host is None else f"{r.host} {r.listen}"
+                        for r in layout.routers)
+    here = ("" if opts.host is None else
+            f"host {opts.host!r} ({len(layout.robot_endpoints)} of them here), ")
+    print(f"fleet {run.scenario.name!r}: {len(run.scenario.robots)} robots, {here}"
+          f"{'lockstep' if opts.lockstep else 'real time'}, {run.duration_s:g} s, "
+          f"router{'s' if len(layout.routers) > 1 else ''} {routers}; logs beside "
+          f"{run.recording_path}", file=opts.out)
+    if not layout.runs_supervisor:
+        print(f"the supervisor and recorder run on host {layout.supervisor_host!r}",
+              file=opts.out)
     if run.secure_configs:
         print(f"secure: the router admits only this run's processes; operator commands need "
               f"--zenoh-config {run.secure_configs['operator']}", file=opts.out)
@@ -725,7 +852,8 @@ def _look_at_children(fleet: _Fleet, scenario: Scenario, out: TextIO) -> int | N
         if child.role == "view":
             print("the live view is gone; the run carries on without it", file=out)
         if decision.action is Action.RESTART and rule is not None:
-            what = "the router" if child.role == "router" else f"robot {child.name!r}"
+            what = (f"robot {child.name!r}" if child.role == "robot" else "the router"
+                    if child.name == "router" else f"the router of host {child.name!r}")
             print(f"restarting {what} ({child.restarts + 1} of {rule.max_restarts})", file=out)
             fleet.restart(child)
         decisions.append(decision)
@@ -801,10 +929,12 @@ class _Progress:
 
 def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
                shutdown: ShutdownFlag, t0: float) -> _Outcome:
-    """Look at the fleet every ``POLL_S`` until the policy or a signal ends the run."""
+    """Look at the fleet every ``POLL_S`` until the policy or a signal ends the run (on a
+    host without the supervisor: until its robots are done, or the supervisor is gone)."""
     out = progress.out
     expected = len(run.scenario.robots) + 2  # robots, recorder, supervisor
     all_alive = False
+    remote = _RemoteSupervisor(watch, run, t0) if not run.layout.runs_supervisor else None
     while True:
         if shutdown.wait(POLL_S):
             print(f"\n{shutdown.signal_name}: stopping the fleet", file=out)
@@ -814,9 +944,48 @@ def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
             print(f"all {len(run.scenario.robots)} robots alive after "
                   f"{time.monotonic() - t0:.2f} s", file=out)
         if (exit_code := _look_at_children(fleet, run.scenario, out)) is not None:
+            if exit_code != 0 and not all_alive:
+                _name_missing_hosts(watch, run.scenario, out)
             return _Outcome(exit_code)
+        if remote is not None and (ended := remote.ended(fleet, out)) is not None:
+            return ended
         _look_at_liveliness(fleet, watch, run.scenario.name, out)
         progress.update(watch)
+
+
+def _name_missing_hosts(watch: _Watch, scenario: Scenario, out: TextIO) -> None:
+    """Say which hosts' robots never came up (a fleet across hosts only)."""
+    for host in scenario.host_names():
+        missing = [rid for rid in scenario.robots_on(host)
+                   if not watch.is_alive(alive_key(scenario.name, "robot", rid))]
+        if missing:
+            print(f"host {host!r} did not come up: robot{'s' if len(missing) > 1 else ''} "
+                  f"{', '.join(missing)} not alive", file=out)
+
+
+class _RemoteSupervisor:
+    """The end of the run as a launcher of a host without the supervisor sees it: its own
+    robots are all done (or, with none, the supervisor came and went), or the supervisor
+    never came within ``SUPERVISOR_TIMEOUT_S``."""
+
+    def __init__(self, watch: _Watch, run: _Run, t0: float) -> None:
+        self._watch, self._run, self._t0 = watch, run, t0
+        self._key = alive_key(run.scenario.name, "supervisor", "supervisor")
+        self._seen = False
+
+    def ended(self, fleet: _Fleet, out: TextIO) -> _Outcome | None:
+        alive = self._watch.is_alive(self._key)
+        self._seen = self._seen or alive
+        robots = fleet.by_role("robot")
+        if robots and all(c.process.poll() is not None for c in robots):
+            return _Outcome(EXIT_OK)
+        if not robots and self._seen and not alive and self._watch.linked():
+            return _Outcome(EXIT_OK)
+        if not self._seen and time.monotonic() - self._t0 > SUPERVISOR_TIMEOUT_S:
+            print(f"no supervisor from host {self._run.layout.supervisor_host!r} after "
+                  f"{SUPERVISOR_TIMEOUT_S:g} s; stopping this host", file=out)
+            return _Outcome(EXIT_FAILED)
+        return None
 
 
 def _run_children(fleet: _Fleet, run: _Run, opts: LaunchOptions, shutdown: ShutdownFlag
@@ -829,10 +998,12 @@ def _run_children(fleet: _Fleet, run: _Run, opts: LaunchOptions, shutdown: Shutd
     progress = _Progress(out, tty=out.isatty() and not opts.quiet, quiet=opts.quiet,
                          duration_s=run.duration_s)
     try:
-        router = fleet.by_role("router")[0]
-        config = client_config(opts.listen,
+        endpoint = run.layout.launcher_endpoint
+        router = next(c for c, r in zip(fleet.by_role("router"), run.layout.routers, strict=True)
+                      if r.local == endpoint)
+        config = client_config(endpoint,
                                extra_config=run.zenoh_config("launcher", opts.zenoh_config))
-        starting = _StartWatch(fleet, run.scenario, opts.listen, t0, out)
+        starting = _StartWatch(fleet, run.scenario, endpoint, t0, out)
         with contextlib.ExitStack() as stack:
             try:
                 session = stack.enter_context(open_session(
@@ -863,7 +1034,7 @@ def run_fleet(opts: LaunchOptions) -> int:
     finally:
         if run.secure_folder is not None:  # the run's credentials die with it
             run.secure_folder.remove()
-    if not outcome.summarise:
+    if not outcome.summarise or not run.layout.runs_supervisor:
         return outcome.exit_code
     exit_code = outcome.exit_code
     for c in fleet.by_role("recorder"):

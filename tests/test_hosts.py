@@ -1,0 +1,131 @@
+"""A fleet across hosts rehearsed on one machine: a router per host on loopback, the
+routers linked as the scenario's ``[[hosts]]`` say, a robot chain whose links cross them."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet_helpers import formation, free_endpoint
+from robots.scenario import load_scenario
+from robots.simulation import simulate
+from supervisor.offline.log_series import load_series
+
+pytestmark = pytest.mark.fleet
+
+RUN_TIMEOUT_S = 120.0
+"""Bound on one launcher's whole run (a 2 s lockstep run takes about 5 s here)."""
+
+
+def _two_hosts(tmp_path: Path) -> tuple[Path, str, str]:
+    """A chain leader (a) -> f1 (b) -> f2 (a); host b's router connects to host a's."""
+    a, b = free_endpoint(), free_endpoint()
+    path = tmp_path / "hosts.toml"
+    path.write_text(f"""
+name = "hosts"
+duration_s = 2.0
+supervisor_host = "a"
+[[hosts]]
+name = "a"
+listen = "{a}"
+[[hosts]]
+name = "b"
+listen = "{b}"
+connect = ["{a}"]
+[[robots]]
+id = "leader"
+trajectory = {{ kind = "circle", speed_mps = 0.05, radius_m = 0.6 }}
+[[robots]]
+id = "f1"
+leader = "leader"
+host = "b"
+initial_error = {{ ex_m = 0.05, ey_m = -0.03, etheta_deg = 10.0 }}
+[[robots]]
+id = "f2"
+leader = "f1"
+l_m = 0.25
+""", encoding="utf-8")
+    return path, a, b
+
+
+def _launch(scenario: Path, record: Path, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "supervisor.cli", "run", str(scenario), "--lockstep",
+         "--record", str(record), "--quiet", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _assert_equals_the_sampled_simulation(scenario: Path, record: Path) -> None:
+    log = load_series(record)
+    trace = simulate(load_scenario(scenario), sampled=True)
+    assert sorted(log.robots) == sorted(trace.robot_ids)
+    for i, rid in enumerate(trace.robot_ids):
+        series = log.robots[rid]
+        order = np.argsort(series.seq)
+        assert series.seq[order].tolist() == list(range(len(trace.time_s))), rid
+        assert np.abs(series.pose[order, :2] - trace.pose[:, i, :2]).max() <= 1e-9, rid
+
+
+def test_a_rehearsal_runs_every_host_with_its_own_router_and_equals_the_sampled_simulation(
+    tmp_path: Path,
+) -> None:
+    scenario, a, b = _two_hosts(tmp_path)
+    record = tmp_path / "run.mcap"
+    result = formation("run", str(scenario), "--lockstep", "--record", str(record), "--quiet",
+                       timeout_s=RUN_TIMEOUT_S)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert f"routers a {a}, b {b}" in result.stdout
+    assert "all 3 robots alive" in result.stdout
+    assert f"linked to {a}" in (tmp_path / "run.router-b.log").read_text()
+    _assert_equals_the_sampled_simulation(scenario, record)
+
+
+def _status_until(endpoint: str, wanted: list[str], timeout_s: float = 60.0) -> str:
+    """``formation command status`` once every line of ``wanted`` is in it (bounded)."""
+    deadline = time.monotonic() + timeout_s
+    text = ""
+    while time.monotonic() < deadline:
+        result = formation("command", "status", "--fleet", "hosts", "--connect", endpoint,
+                           timeout_s=30.0)
+        text = result.stdout
+        if result.returncode == 0 and all(w in text for w in wanted):
+            return text
+        time.sleep(0.2)  # between polls of a bounded wait
+    raise AssertionError(f"status never showed {wanted} within {timeout_s} s:\n{text}")
+
+
+def test_one_launcher_per_host_waits_for_the_other_host_then_completes_the_same_run(
+    tmp_path: Path,
+) -> None:
+    scenario, a, _b = _two_hosts(tmp_path)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    record = tmp_path / "a" / "run.mcap"
+    host_a = _launch(scenario, record, "--host", "a")
+    host_b: subprocess.Popen[str] | None = None
+    try:
+        # Host a's supervisor waits for f1, whose host is not up yet; its status says so.
+        status = _status_until(a, ["leader  a     yes", "f2      a     yes"])
+        assert "not started" in status
+        assert "f1      b     NO" in status
+        host_b = _launch(scenario, tmp_path / "b" / "run.mcap", "--host", "b")
+        out_b, _ = host_b.communicate(timeout=RUN_TIMEOUT_S)
+        out_a, _ = host_a.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        for p in (host_a, host_b):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    assert host_b.returncode == 0, out_b
+    assert host_a.returncode == 0, out_a
+    assert "the supervisor and recorder run on host 'a'" in out_b
+    assert "all 3 robots alive" in out_a
+    assert not (tmp_path / "b" / "run.mcap").exists()  # host b records nothing
+    assert (tmp_path / "b" / "run.robot-f1.log").exists()
+    assert not (tmp_path / "a" / "run.robot-f1.log").exists()
+    _assert_equals_the_sampled_simulation(scenario, record)
