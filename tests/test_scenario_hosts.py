@@ -12,7 +12,7 @@ from bus.messages import FleetStatus, RobotStatus, decode
 from robots.errors import ScenarioError
 from robots.scenario import Scenario, parse_scenario
 from supervisor.live.command_cmd import print_status
-from supervisor.live.launcher import LaunchError, host_layout, local_endpoint
+from supervisor.live.launcher import LaunchError, host_layout, local_endpoint, missing_hosts
 
 A = {"name": "a", "listen": "tcp/0.0.0.0:7447"}
 B = {"name": "b", "listen": "tcp/0.0.0.0:7448", "connect": ["tcp/127.0.0.1:7447"]}
@@ -160,3 +160,12 @@ def test_a_status_without_hosts_reads_and_prints_as_before() -> None:
     out = io.StringIO()
     print_status(status, out)
     assert out.getvalue().splitlines()[1].split()[:2] == ["robot", "alive"]
+
+
+def test_a_host_whose_robots_are_not_alive_is_named_with_them() -> None:
+    scenario = parse_scenario({"name": "f", "robots": [*CHAIN, {"id": "f3", "host": "b"}],
+                               "hosts": [A, B, {"name": "c", "listen": "tcp/h:1"}]})
+    alive = {"formation/f/alive/robot/leader", "formation/f/alive/robot/f2"}
+    assert missing_hosts(scenario, alive.__contains__) == [
+        "host 'b' did not come up: robots f1, f3 not alive"]
+    assert missing_hosts(parse_scenario({"robots": CHAIN[:1]}), alive.__contains__) == []

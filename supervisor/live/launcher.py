@@ -27,6 +27,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Protocol, TextIO
@@ -63,7 +64,7 @@ from supervisor.live.policy import (
 )
 
 __all__ = ["HostLayout", "LaunchError", "LaunchOptions", "RouterPlan", "host_layout",
-           "local_endpoint", "progress_line", "run_fleet", "summary_line"]
+           "local_endpoint", "missing_hosts", "progress_line", "run_fleet", "summary_line"]
 
 STOP_GRACE_S = 3.0
 """How long a child may take to exit after SIGTERM/SIGINT before it is killed."""
@@ -127,6 +128,10 @@ SUPERVISOR_TIMEOUT_S = 60.0
 """How long a launcher of a host without the supervisor waits to see it (the supervisor
 itself waits this long for every robot of every host)."""
 
+SUPERVISOR_GONE_S = 5.0
+"""How long robots of a host without the supervisor may run on once it is gone (at the
+end of a run they finish within a tick or two)."""
+
 
 @dataclass(frozen=True)
 class RouterPlan:
@@ -162,12 +167,9 @@ def local_endpoint(listen: str) -> str:
     """The endpoint a process on the same machine connects to for a router listening on
     ``listen``: a wildcard address (``0.0.0.0``, ``[::]``) becomes the loopback one."""
     proto, _, address = listen.partition("/")
-    host, colon, rest = address.partition(":") if not address.startswith("[") else (
-        address[:address.index("]") + 1], ":", address[address.index("]") + 2:])
-    wildcard = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
-    if colon and host in wildcard:
-        return f"{proto}/{wildcard[host]}:{rest}"
-    return listen
+    host, colon, port = address.rpartition(":")
+    loopback = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}.get(host)
+    return f"{proto}/{loopback}:{port}" if colon and loopback is not None else listen
 
 
 def host_layout(scenario: Scenario, host: str | None, listen: str | None) -> HostLayout:
@@ -758,6 +760,9 @@ def _resolve(opts: LaunchOptions) -> _Run:
     for router in layout.routers:
         _check_listen(router.listen)
     if opts.foxglove is not None:
+        if not layout.runs_supervisor:
+            raise LaunchError(f"--foxglove: the live view runs beside the supervisor, on host "
+                              f"{layout.supervisor_host!r}")
         check_address(opts.foxglove)
     duration_s = opts.duration_s if opts.duration_s is not None else scenario.duration_s
     recording_path = (opts.recording_path if opts.recording_path is not None
@@ -945,7 +950,8 @@ def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
                   f"{time.monotonic() - t0:.2f} s", file=out)
         if (exit_code := _look_at_children(fleet, run.scenario, out)) is not None:
             if exit_code != 0 and not all_alive:
-                _name_missing_hosts(watch, run.scenario, out)
+                for line in missing_hosts(run.scenario, watch.is_alive):
+                    print(line, file=out)
             return _Outcome(exit_code)
         if remote is not None and (ended := remote.ended(fleet, out)) is not None:
             return ended
@@ -953,37 +959,55 @@ def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
         progress.update(watch)
 
 
-def _name_missing_hosts(watch: _Watch, scenario: Scenario, out: TextIO) -> None:
-    """Say which hosts' robots never came up (a fleet across hosts only)."""
+def missing_hosts(scenario: Scenario, is_alive: Callable[[str], bool]) -> list[str]:
+    """A line for each host some of whose robots are not alive (``is_alive`` of a
+    liveliness key), naming them; none for a fleet without ``[[hosts]]``."""
+    lines = []
     for host in scenario.host_names():
         missing = [rid for rid in scenario.robots_on(host)
-                   if not watch.is_alive(alive_key(scenario.name, "robot", rid))]
+                   if not is_alive(alive_key(scenario.name, "robot", rid))]
         if missing:
-            print(f"host {host!r} did not come up: robot{'s' if len(missing) > 1 else ''} "
-                  f"{', '.join(missing)} not alive", file=out)
+            lines.append(f"host {host!r} did not come up: robot"
+                         f"{'s' if len(missing) > 1 else ''} {', '.join(missing)} not alive")
+    return lines
 
 
 class _RemoteSupervisor:
     """The end of the run as a launcher of a host without the supervisor sees it: its own
     robots are all done (or, with none, the supervisor came and went), or the supervisor
-    never came within ``SUPERVISOR_TIMEOUT_S``."""
+    never came within ``SUPERVISOR_TIMEOUT_S``, or it went and robots of this host still
+    run ``SUPERVISOR_GONE_S`` later (it failed, or the run was stopped)."""
 
     def __init__(self, watch: _Watch, run: _Run, t0: float) -> None:
         self._watch, self._run, self._t0 = watch, run, t0
         self._key = alive_key(run.scenario.name, "supervisor", "supervisor")
         self._seen = False
+        self._gone_since: float | None = None
 
     def ended(self, fleet: _Fleet, out: TextIO) -> _Outcome | None:
+        now = time.monotonic()
         alive = self._watch.is_alive(self._key)
         self._seen = self._seen or alive
-        robots = fleet.by_role("robot")
-        if robots and all(c.process.poll() is not None for c in robots):
+        running = [c.name for c in fleet.by_role("robot") if c.process.poll() is None]
+        if fleet.by_role("robot") and not running:
             return _Outcome(EXIT_OK)
-        if not robots and self._seen and not alive and self._watch.linked():
+        # Without a router of its own, the launcher sees every token gone: no word.
+        gone = self._seen and not alive and self._watch.linked()
+        if not gone:
+            self._gone_since = None
+        elif not running:  # a host with no robots: the run is over
             return _Outcome(EXIT_OK)
-        if not self._seen and time.monotonic() - self._t0 > SUPERVISOR_TIMEOUT_S:
-            print(f"no supervisor from host {self._run.layout.supervisor_host!r} after "
-                  f"{SUPERVISOR_TIMEOUT_S:g} s; stopping this host", file=out)
+        elif self._gone_since is None:
+            self._gone_since = now
+        where = f"host {self._run.layout.supervisor_host!r}"
+        if self._gone_since is not None and now - self._gone_since > SUPERVISOR_GONE_S:
+            print(f"the supervisor on {where} is gone and {', '.join(running)} still "
+                  f"run{'s' if len(running) == 1 else ''} {SUPERVISOR_GONE_S:g} s later; "
+                  "stopping this host", file=out)
+            return _Outcome(EXIT_FAILED)
+        if not self._seen and now - self._t0 > SUPERVISOR_TIMEOUT_S:
+            print(f"no supervisor from {where} after {SUPERVISOR_TIMEOUT_S:g} s; "
+                  "stopping this host", file=out)
             return _Outcome(EXIT_FAILED)
         return None
 
