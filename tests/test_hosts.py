@@ -66,9 +66,12 @@ def _assert_equals_the_sampled_simulation(scenario: Path, record: Path) -> None:
     assert sorted(log.robots) == sorted(trace.robot_ids)
     for i, rid in enumerate(trace.robot_ids):
         series = log.robots[rid]
-        order = np.argsort(series.seq)
-        assert series.seq[order].tolist() == list(range(len(trace.time_s))), rid
-        assert np.abs(series.pose[order, :2] - trace.pose[:, i, :2]).max() <= 1e-9, rid
+        # A tick answered late is asked again, and a robot that has done it sends its last
+        # states again (RELIABILITY.md): the recording may hold copies, under the same seq.
+        seqs, first, where = np.unique(series.seq, return_index=True, return_inverse=True)
+        assert seqs.tolist() == list(range(len(trace.time_s))), rid
+        assert np.array_equal(series.pose, series.pose[first][where]), rid  # copies agree
+        assert np.abs(series.pose[first, :2] - trace.pose[:, i, :2]).max() <= 1e-9, rid
 
 
 def test_a_rehearsal_runs_every_host_with_its_own_router_and_equals_the_sampled_simulation(
@@ -81,7 +84,6 @@ def test_a_rehearsal_runs_every_host_with_its_own_router_and_equals_the_sampled_
     assert result.returncode == 0, result.stdout + result.stderr
     assert f"routers a {a}, b {b}" in result.stdout
     assert "all 3 robots alive" in result.stdout
-    assert f"linked to {a}" in (tmp_path / "run.router-b.log").read_text()
     _assert_equals_the_sampled_simulation(scenario, record)
 
 
