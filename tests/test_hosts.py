@@ -126,6 +126,7 @@ def test_one_launcher_per_host_waits_for_the_other_host_then_completes_the_same_
     assert host_b.returncode == 0, out_b
     assert host_a.returncode == 0, out_a
     assert "the supervisor and recorder run on host 'a'" in out_b
+    assert "host 'b': its robots are done" in out_b
     assert "all 3 robots alive" in out_a
     assert not (tmp_path / "b" / "run.mcap").exists()  # host b records nothing
     assert (tmp_path / "b" / "run.robot-f1.log").exists()

@@ -1058,7 +1058,12 @@ def run_fleet(opts: LaunchOptions) -> int:
     finally:
         if run.secure_folder is not None:  # the run's credentials die with it
             run.secure_folder.remove()
-    if not outcome.summarise or not run.layout.runs_supervisor:
+    if not run.layout.runs_supervisor:
+        if outcome.exit_code == EXIT_OK:
+            print(f"host {opts.host!r}: its robots are done; the run's recording is on host "
+                  f"{run.layout.supervisor_host!r}", file=opts.out)
+        return outcome.exit_code
+    if not outcome.summarise:
         return outcome.exit_code
     exit_code = outcome.exit_code
     for c in fleet.by_role("recorder"):
