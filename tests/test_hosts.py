@@ -10,7 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
+from bus.presence import canonical_zid, token_holders
+from bus.session import client_config, router_config
 from fleet_helpers import formation, free_endpoint
 from robots.scenario import load_scenario
 from robots.simulation import simulate
@@ -132,3 +135,22 @@ def test_one_launcher_per_host_waits_for_the_other_host_then_completes_the_same_
     assert (tmp_path / "b" / "run.robot-f1.log").exists()
     assert not (tmp_path / "a" / "run.robot-f1.log").exists()
     _assert_equals_the_sampled_simulation(scenario, record)
+
+
+def test_the_holder_of_a_token_behind_another_hosts_router_is_found_through_it() -> None:
+    # An operator on host b asks its own router who holds the supervisor's token: that
+    # router lists host a's router, which is asked in turn and names the session.
+    a, b = free_endpoint(), free_endpoint()
+    key = "formation/hosts/alive/supervisor/supervisor"
+    with zenoh.open(router_config(a)), zenoh.open(router_config(b, connect=[a])), \
+            zenoh.open(client_config(a)) as holder, zenoh.open(client_config(b)) as operator:
+        token = holder.liveliness().declare_token(key)
+        try:
+            deadline = time.monotonic() + 30.0
+            found = token_holders(operator, key)
+            while found != {canonical_zid(holder.zid())} and time.monotonic() < deadline:
+                time.sleep(0.1)  # between polls of a bounded wait for the routers' link
+                found = token_holders(operator, key)
+            assert found == {canonical_zid(holder.zid())}
+        finally:
+            token.undeclare()
