@@ -176,7 +176,7 @@ def test_formation_run_restarts_a_killed_router_under_its_restart_rule_and_says_
 
 LOCKSTEP_CHAIN = """
 name = "rrls"
-duration_s = 20.0
+duration_s = 60.0
 [router]
 restart = "on-failure"
 [[robots]]
@@ -192,7 +192,7 @@ leader = "f1"
 l_m = 0.25
 phi_deg = 180.0
 [[commands]]
-at_s = 15.0
+at_s = 45.0
 robot = "f2"
 phi_deg = 150.0
 duration_s = 2.0
@@ -211,7 +211,10 @@ def test_a_lockstep_run_through_a_router_restart_still_equals_the_sampled_simula
     run = start_fleet(scenario, record, endpoint, "--lockstep")
     try:
         with FleetWatcher(endpoint, "rrls") as watch:
-            watch.wait_for(lambda s: s.robot_id == "f2" and s.sim_time_s >= 3.0, 60.0)
+            # (Lockstep runs 150-3000 ticks a second here, by the load: the kill lands early
+            # in the run, or near its end, where a robot done with its last tick still
+            # stays to send its states again until the supervisor ends the run.)
+            watch.wait_for(lambda s: s.robot_id == "f2" and s.sim_time_s >= 1.0, 60.0)
             (line,) = [p for p in processes_mentioning(endpoint)
                        if "supervisor.cli router" in p and "python" in p]
             subprocess.run(["kill", "-KILL", line.split(":", 1)[0]], check=True)

@@ -83,6 +83,11 @@ class Inbox:
         self.changed = threading.Condition()
         self.rejected = 0
         """Messages rejected so far (published in every state as ``rejected_messages``)."""
+        self.supervisor_here = threading.Event()
+        """Whether the supervisor's liveliness token is up, as this session sees it (its own
+        link's loss looks like the token going too)."""
+        self.supervisor_seen = False
+        """Whether the token was ever seen (under ``--secure`` a robot may not watch it)."""
         self.delayed: DelayLine[RobotState] = DelayLine()
         self.dropped = 0
         """Leader states the impairment dropped."""
@@ -108,6 +113,13 @@ class Inbox:
         if self.start is None:
             self.start = msg
             self.started.set()
+
+    def on_supervisor(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.supervisor_seen = True
+            self.supervisor_here.set()
+        else:
+            self.supervisor_here.clear()
 
     def on_tick(self, sample: zenoh.Sample) -> None:
         try:

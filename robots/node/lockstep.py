@@ -12,6 +12,7 @@ sends its last states again, so a follower waiting for one of them gets it.
 from __future__ import annotations
 
 import logging
+import time
 
 from bus.messages import RobotState
 from robots.node.robot import WAIT_SLICE_S, RobotNode
@@ -42,7 +43,29 @@ def run_lockstep(node: RobotNode, ticks: int) -> int:
         if k < ticks:
             node.coast(dt_s)
     log.info("run over at tick %d: %d states published", ticks, node.seq)
+    _stay_for_the_clock(node)
     return 0
+
+
+LINGER_S = 60.0
+"""Longest a robot done with its last tick waits for the supervisor to end the run."""
+
+
+def _stay_for_the_clock(node: RobotNode) -> None:
+    """Stay until the supervisor has ended the run (its token gone with the router there),
+    sending the last states again whenever the clock asks: a follower may still wait for
+    one of this robot's states that a router restart lost. Bounded by ``LINGER_S``; at
+    once when the supervisor's token was never seen (it may not be watched)."""
+    deadline = time.monotonic() + LINGER_S
+    while node.inbox.supervisor_seen and not node.shutdown.requested:
+        if not node.inbox.supervisor_here.is_set() and node.has_router():
+            return
+        if time.monotonic() > deadline:
+            log.warning("the supervisor did not end the run within %g s of the last tick",
+                        LINGER_S)
+            return
+        if node.inbox.next_tick(WAIT_SLICE_S) is not None:
+            node.republish_recent()
 
 
 def _next_tick(node: RobotNode, k: int) -> int | None:

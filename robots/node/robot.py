@@ -126,6 +126,9 @@ class RobotNode:
                                   (tick_key(fleet), self.inbox.on_tick),
                                   (command_key(fleet, robot_id), self.inbox.on_command)):
                 stack.enter_context(session.declare_subscriber(key, callback))
+            stack.enter_context(session.liveliness().declare_subscriber(
+                alive_key(fleet, "supervisor", "supervisor"), self.inbox.on_supervisor,
+                history=True))
             self.feeds = stack.enter_context(LeaderFeeds(session, fleet, self.inbox.on_leader))
             if self.leader_id is not None:
                 self.feeds.follow(self.leader_id)
@@ -333,6 +336,9 @@ class RobotNode:
             self._mode = decision.mode
         self.seq += 1
         self.twist = (decision.v_mps, decision.omega_rad_s)
+
+    def has_router(self) -> bool:
+        return bool(self.session.info.routers_zid())
 
     def republish_recent(self) -> None:
         """Lockstep: send the last ``LOCKSTEP_WINDOW_TICKS`` states again, as they were

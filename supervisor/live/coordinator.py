@@ -165,6 +165,9 @@ class _Knowledge:
     leaving: dict[tuple[str, str], float] = field(default_factory=dict)
     """(role, name) of each member whose token went, with the instant (monotonic) after
     which it is gone unless its token came back (``Supervisor.confirm_departures``)."""
+    reconnecting: set[tuple[str, str]] = field(default_factory=set)
+    """Members given a lease to come back after the router came back (asked once more by
+    name before they are declared gone: word of a return may not reach this session)."""
     returned: set[tuple[str, str]] = field(default_factory=set)
     """(role, name) of each member whose token came back since the link was last lost and
     has not gone again: its PUT may arrive before the fresh liveliness query is answered,
@@ -259,6 +262,7 @@ class Supervisor:
                 members.add(info.name)
                 self.known.leaving.pop((role, info.name), None)
                 self.known.returned.add((role, info.name))
+                self.known.reconnecting.discard((role, info.name))
             else:
                 self.known.returned.discard((role, info.name))
                 # Zenoh drops every token when this session loses its router, sometimes a
@@ -278,8 +282,10 @@ class Supervisor:
 
     def confirm_departures(self) -> None:
         """Declare gone every member whose token went and did not come back within its
-        grace while the supervisor had its router."""
+        grace while the supervisor had its router (one given a lease after a router
+        restart is asked for by name first)."""
         now = time.monotonic()
+        ask: list[tuple[str, str]] = []
         with self.known.changed:
             self._note_link()
             if not self.known.linked:
@@ -288,13 +294,29 @@ class Supervisor:
                 if now < deadline:
                     continue
                 del self.known.leaving[(role, name)]
-                if name in self.known.alive.get(role, set()):
-                    self.known.alive[role].discard(name)
-                    if role == "robot" and self._reached_the_end(name):
-                        log.info("robot %s finished the run and left", name)
-                    else:
-                        log.warning("%s %s is gone", role, name)
-                    self.known.changed.notify_all()
+                if (role, name) in self.known.reconnecting:
+                    self.known.reconnecting.discard((role, name))
+                    ask.append((role, name))
+                else:
+                    self._declare_gone(role, name)
+        for role, name in ask:
+            here = any(reply.ok is not None for reply in self.session.liveliness().get(
+                alive_key(self.fleet, role, name), timeout=_LIVELINESS_QUERY_TIMEOUT_S))
+            with self.known.changed:
+                if here:
+                    log.info("%s %s is back (asked by name)", role, name)
+                elif self.known.linked:
+                    self._declare_gone(role, name)
+
+    def _declare_gone(self, role: str, name: str) -> None:
+        """Take ``name`` off the alive members of ``role`` (lock held), saying why."""
+        if name in self.known.alive.get(role, set()):
+            self.known.alive[role].discard(name)
+            if role == "robot" and self._reached_the_end(name):
+                log.info("robot %s finished the run and left", name)
+            else:
+                log.warning("%s %s is gone", role, name)
+            self.known.changed.notify_all()
 
     def _reached_the_end(self, robot_id: str) -> bool:
         """Whether ``robot_id`` published its state of the run's last tick (lock held): its
@@ -330,6 +352,7 @@ class Supervisor:
                 for name in members - alive.get(role, set()):
                     if (role, name) not in self.known.returned:
                         self.known.leaving[(role, name)] = back_by
+                        self.known.reconnecting.add((role, name))
                 members.update(alive.get(role, set()))
             for role, names in alive.items():
                 self.known.alive.setdefault(role, set()).update(names)
