@@ -14,6 +14,7 @@ import math
 import re
 import signal
 import sys
+import time
 from collections.abc import Callable, Iterator
 from itertools import count
 from pathlib import Path
@@ -55,6 +56,7 @@ from bus.recording.replay import ReplayError, ReplayPlan, TopicFilter
 from bus.session import ShutdownFlag
 from robots.errors import LogError, ScenarioError
 from robots.node.robot import RobotNode
+from robots.rules import why_from_the_future
 from robots.scenario import Scenario, load_scenario, parse_scenario
 from supervisor.live.coordinator import formation_commands, requested_change
 from supervisor.live.validation import (
@@ -1123,8 +1125,13 @@ def test_robot_node_rejects_exactly_the_commands_and_leader_states_that_do_not_d
         command_ok = cmd.robot_id == "follower" and cmd.leader != "follower"
     except MessageError:
         command_ok = False
+    # A leader state that decodes is still refused when stamped in the future; judged here
+    # as the link's first state (no clock offset learnt from earlier examples).
+    node.inbox.clocks.clear()
     try:
-        leader_ok = decode(RobotState, payload).robot_id == "leader"
+        state = decode(RobotState, payload)
+        leader_ok = state.robot_id == "leader" and why_from_the_future(
+            state.stamp_ns, state.sim_time_s, time.time_ns(), None, None) is None
     except MessageError:
         leader_ok = False
     assert _fed(node, node.inbox.on_command, payload, command_key("fuzz", "follower")) == (
