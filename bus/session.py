@@ -38,6 +38,7 @@ __all__ = [
     "ShutdownBeforeOpenError",
     "ShutdownFlag",
     "client_config",
+    "has_router",
     "insecure_endpoint_reason",
     "open_session",
     "router_config",
@@ -246,6 +247,12 @@ def _open_interruptibly(
     return session
 
 
+def has_router(session: zenoh.Session) -> bool:
+    """Whether ``session`` is connected to a router now (a client that lost its router
+    sees every liveliness token go: its own link's loss, not their holders')."""
+    return bool(session.info.routers_zid())
+
+
 def settle(session: zenoh.Session, key: str, timeout_s: float = 1.0) -> bool:
     """Make a round trip through the router, as a liveliness query on ``key`` (a fleet's
     ``bus.keys.settle_key``, which its members may ask about under access control); True
@@ -259,7 +266,7 @@ def settle(session: zenoh.Session, key: str, timeout_s: float = 1.0) -> bool:
     need not travel behind the data. The recorder also settles before it stops
     receiving (``bus.recording.recorder.Recorder.stop``). About a millisecond.
     """
-    if not session.info.routers_zid():
+    if not has_router(session):
         return False
     started = time.monotonic()
     for _ in session.liveliness().get(key, timeout=timeout_s):

@@ -15,6 +15,7 @@ import logging
 import time
 
 from bus.messages import RobotState
+from bus.session import has_router
 from robots.node.robot import WAIT_SLICE_S, RobotNode
 
 __all__ = ["run_lockstep"]
@@ -58,7 +59,7 @@ def _stay_for_the_clock(node: RobotNode) -> None:
     once when the supervisor's token was never seen (it may not be watched)."""
     deadline = time.monotonic() + LINGER_S
     while node.inbox.supervisor_seen and not node.shutdown.requested:
-        if not node.inbox.supervisor_here.is_set() and node.has_router():
+        if not node.inbox.supervisor_here.is_set() and has_router(node.session):
             return
         if time.monotonic() > deadline:
             log.warning("the supervisor did not end the run within %g s of the last tick",

@@ -337,9 +337,6 @@ class RobotNode:
         self.seq += 1
         self.twist = (decision.v_mps, decision.omega_rad_s)
 
-    def has_router(self) -> bool:
-        return bool(self.session.info.routers_zid())
-
     def republish_recent(self) -> None:
         """Lockstep: send the last ``LOCKSTEP_WINDOW_TICKS`` states again, as they were
         (the clock asks for them when it heard nothing for a while: a router restart may

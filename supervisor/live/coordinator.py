@@ -56,7 +56,7 @@ from bus.messages import (
     TickMessage,
     decode,
 )
-from bus.session import DEFAULT_LEASE_MS, ShutdownFlag, client_config, open_session
+from bus.session import DEFAULT_LEASE_MS, ShutdownFlag, client_config, has_router, open_session
 from robots.fleet import build_fleet
 from robots.reference import ReferenceChange, ReferenceSchedule
 from robots.scenario import LOCKSTEP_WINDOW_TICKS, Scenario, tick_count
@@ -247,7 +247,7 @@ class Supervisor:
     # -- callbacks -----------------------------------------------------------------------------
 
     def _has_router(self) -> bool:
-        return bool(self.session.info.routers_zid())
+        return has_router(self.session)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         info = parse_key(str(sample.key_expr))

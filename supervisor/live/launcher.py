@@ -44,6 +44,7 @@ from bus.session import (
     ShutdownBeforeOpenError,
     ShutdownFlag,
     client_config,
+    has_router,
     insecure_endpoint_reason,
     open_session,
     tls_settings,
@@ -510,7 +511,7 @@ class _Watch:
     def linked(self) -> bool:
         """Whether the launcher's own session has its router (without it zenoh reports
         every token gone: its own link's loss, not the children's)."""
-        return bool(self._session.info.routers_zid())
+        return has_router(self._session)
 
     def ask_status(self) -> None:
         """Ask the supervisor for its status without waiting: the answer comes in on a

@@ -58,6 +58,11 @@ def _stored_scenario(log_path: Path) -> Scenario | None:
     return None
 
 
+def _too_many_channels(detail: str) -> LogError:
+    return LogError(f"the export needs more than the {MAX_CHANNELS:,} channels an MCAP file "
+                    f"can hold ({detail})")
+
+
 class _Export:
     """The output file: the original records copied one to one, Foxglove channels per
     fleet beside them."""
@@ -82,9 +87,8 @@ class _Export:
         """Raise ``LogError`` unless ``channels`` more channels fit in the output."""
         have = self._copier.channel_count + len(self._foxglove_channels)
         if have + channels > MAX_CHANNELS:
-            raise LogError(f"the export needs more than the {MAX_CHANNELS:,} channels an MCAP "
-                           f"file can hold ({have:,} written, {channels:,} more needed: the "
-                           "log's own plus 2 Foxglove channels a fleet)")
+            raise _too_many_channels(f"{have:,} written, {channels:,} more needed: the log's "
+                                     "own plus 2 Foxglove channels a fleet")
 
     def copy(self, msg: LoggedMessage) -> None:
         if not self._copier.has_channel(msg.channel_id):
@@ -140,9 +144,8 @@ def _check_room(reader: LogReader) -> None:
     fleets = {info.fleet for topic in topics
               if (info := parse_key(topic)) is not None and info.kind == "state"}
     if len(topics) + 2 * len(fleets) > MAX_CHANNELS:
-        raise LogError(f"the export needs more than the {MAX_CHANNELS:,} channels an MCAP "
-                       f"file can hold (the log declares {len(topics):,}, plus 2 Foxglove "
-                       f"channels for each of its {len(fleets):,} fleets)")
+        raise _too_many_channels(f"the log declares {len(topics):,}, plus 2 Foxglove "
+                                 f"channels for each of its {len(fleets):,} fleets")
 
 
 def run_export(log_path: Path, foxglove_out: Path) -> int:
