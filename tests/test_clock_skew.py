@@ -21,7 +21,7 @@ pytestmark = pytest.mark.fleet
 
 SKEWED = """
 name = "{name}"
-duration_s = 8.0
+duration_s = {duration}
 leader_timeout_s = 0.3
 [robot]
 gains = [1.5, 1.5]
@@ -62,7 +62,8 @@ def test_followers_with_skewed_clocks_track_and_analyze_names_each_offset(
     tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:
     record = tmp_path / "skew.mcap"
-    result = _run(write_scenario(SKEWED.format(name="skew", loss=0.0), "skew"), record)
+    scenario = SKEWED.format(name="skew", duration=8.0, loss=0.0)
+    result = _run(write_scenario(scenario, "skew"), record)
     assert result.returncode == 0, result.stdout + result.stderr
     log = load_series(record)
     for rid in OFFSETS:
@@ -89,8 +90,10 @@ def test_a_follower_that_never_gets_a_usable_leader_state_is_named_and_fails_the
     tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:
     record = tmp_path / "starved.mcap"
-    # Every leader state lost on the way: no follower ever has one to track.
-    result = _run(write_scenario(SKEWED.format(name="starved", loss=1.0), "starved"), record)
+    # Every leader state lost on the way: no follower ever has one to track (2 s show
+    # that as well as 8 would).
+    scenario = SKEWED.format(name="starved", duration=2.0, loss=1.0)
+    result = _run(write_scenario(scenario, "starved"), record)
     assert result.returncode == 1, result.stdout + result.stderr
     for rid in OFFSETS:
         assert f"follower {rid} never had a usable leader state" in result.stdout

@@ -11,12 +11,14 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import zenoh
 
 from bus.keys import replies_key, request_key
+from bus.messages import RobotState
 from bus.recording import LogReader
 from bus.session import client_config
 from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
@@ -81,71 +83,6 @@ def _sorted(series_time: np.ndarray, *arrays: np.ndarray) -> list[np.ndarray]:
     return [series_time[order], *(a[order] for a in arrays)]
 
 
-def test_a_live_set_follows_the_blend_from_the_replied_start_with_millimetre_errors(
-    tmp_path: Path, write_scenario: Callable[[str, str], Path]
-) -> None:
-    scenario, endpoint = _fleet(write_scenario, "liveset", 9.0)
-    record = tmp_path / "liveset.mcap"
-    run = start_fleet(scenario, record, endpoint)
-    try:
-        with FleetWatcher(endpoint, "liveset") as watch:
-            watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 1.0)
-            result = _command(endpoint, "liveset", "set", "f1", "--l-m", "0.4", "--phi-deg",
-                              "130", "--duration-s", "3", "--json")
-        assert result.returncode == 0, result.stdout + result.stderr
-        reply = json.loads(result.stdout[: result.stdout.rindex("}") + 1])
-        assert reply["accepted"] is True
-        start_s = reply["start_s"]
-    finally:
-        out = _finish(run, endpoint)
-    assert "0 lost" in out
-    series = load_series(record).robots["f1"]
-    t, ref, err = _sorted(series.sim_time_s, series.reference, series.true_position_error_m)
-    blend_l = Blend(0.3, 0.1, start_s, 3.0)
-    blend_phi = Blend(math.radians(150.0), math.radians(-20.0), start_s, 3.0)
-    expected_l = np.array([blend_l.sample(x)[0] for x in t])
-    expected_phi = np.array([blend_phi.sample(x)[0] for x in t])
-    tracking = t >= 0.1  # after the first tick every follower has its leader's state
-    np.testing.assert_allclose(ref[tracking, 0], expected_l[tracking], atol=1e-12)
-    np.testing.assert_allclose(ref[tracking, 1], expected_phi[tracking], atol=1e-12)
-    during = (t >= start_s) & (t <= start_s + 3.0)
-    assert during.sum() >= 140
-    assert err[during].max() < 5e-3
-    # The request, its reply and the command are all in the recording.
-    reader = LogReader(record)
-    topics = [m.topic for m in reader.messages()]
-    assert replies_key("liveset") in topics
-    assert "formation/liveset/robot/f1/command" in topics
-
-
-def test_a_live_shape_brings_every_follower_to_its_slot(
-    tmp_path: Path, write_scenario: Callable[[str, str], Path]
-) -> None:
-    scenario, endpoint = _fleet(write_scenario, "shape", 10.0)
-    record = tmp_path / "shape.mcap"
-    run = start_fleet(scenario, record, endpoint)
-    try:
-        with FleetWatcher(endpoint, "shape") as watch:
-            watch.wait_for(lambda s: s.sim_time_s >= 0.5)
-            result = _command(endpoint, "shape", "shape", "wedge", "--spacing-m", "0.35",
-                              "--duration-s", "3")
-        assert result.returncode == 0, result.stdout + result.stderr
-        assert result.stdout.startswith("accepted")
-    finally:
-        _finish(run, endpoint)
-    log = load_series(record)
-    final = {rid: s.seq.argmax() for rid, s in log.robots.items()}
-    for slot in shape_slots("wedge", 0.35, "leader", ["f1", "f2", "f3"]):
-        follower, leader = log.robots[slot.robot_id], log.robots[slot.leader]
-        assert follower.leader_id is not None
-        pose_f = follower.pose[final[slot.robot_id]]
-        pose_l = leader.pose[final[slot.leader]]
-        assert follower.sim_time_s[final[slot.robot_id]] == leader.sim_time_s[final[slot.leader]]
-        rel = relative_position(pose_f, pose_l, 0.04)
-        want = slot.l_m * np.array([math.cos(slot.phi_rad), math.sin(slot.phi_rad)])
-        assert np.abs(rel - want).max() < 5e-3, slot
-
-
 BAD_REQUESTS = [
     (["set", "ghost", "--l-m", "0.4"], "no such robot"),
     (["set", "leader", "--l-m", "0.4"], "has no leader"),
@@ -165,53 +102,114 @@ BAD_INPUT = [
 ]
 """Requests wrong whatever the fleet (exit 2, one line on stderr naming the flag); they
 never reach the supervisor."""
+MALFORMED = [b"\x00\xffgarbage", b'{"request": {"kind": "set", "robot": 7}}',
+             b'{"request": {"kind": "set", "robot": "f1", "l_m": "far"}}', b"[]"]
+"""Request payloads that are not requests: answered ``malformed request``."""
 
 
-def test_every_invalid_request_is_rejected_with_its_reason_and_the_fleet_keeps_formation(
+def _reply(result: subprocess.CompletedProcess[str]) -> dict[str, Any]:
+    """The reply of ``command ... --json`` that the fleet accepted."""
+    assert result.returncode == 0, result.stdout + result.stderr
+    reply: dict[str, Any] = json.loads(result.stdout[: result.stdout.rindex("}") + 1])
+    assert reply["accepted"] is True, reply
+    return reply
+
+
+def _reached(robot_id: str, sim_time_s: float) -> Callable[[RobotState], bool]:
+    return lambda s: s.robot_id == robot_id and s.sim_time_s >= sim_time_s
+
+
+def _send_every_invalid_request(endpoint: str, fleet: str) -> None:
+    """Each of ``BAD_REQUESTS`` rejected with its reason, each of ``BAD_INPUT`` refused
+    before it is sent, and four malformed payloads answered as such."""
+    for args, reason in BAD_REQUESTS:
+        result = _command(endpoint, fleet, *args)
+        assert result.returncode == 1, (args, result.stdout, result.stderr)
+        assert result.stdout.startswith("rejected: "), result.stdout
+        assert reason in result.stdout, (args, result.stdout)
+        assert "Traceback" not in result.stderr
+        assert "request." not in result.stdout  # flags, not the request's fields
+    for args, flag, reason in BAD_INPUT:
+        result = _command(endpoint, fleet, *args)
+        assert result.returncode == 2, (args, result.stdout, result.stderr)
+        (line,) = result.stderr.splitlines()
+        assert flag in line and reason in line, (args, line)
+        assert result.stdout == "" and "Traceback" not in result.stderr
+    with zenoh.open(client_config(endpoint)) as session:
+        for payload in MALFORMED:
+            replies = [r.ok for r in session.get(request_key(fleet), payload=payload,
+                                                 timeout=5.0)]
+            (answer,) = [json.loads(r.payload.to_bytes()) for r in replies if r]
+            assert answer["accepted"] is False
+            assert answer["reason"].startswith("malformed request")
+    assert _command(endpoint, fleet, "set", "f1", "--l-m", "abc").returncode == 2  # usage
+
+
+def test_invalid_requests_change_nothing_then_a_set_follows_its_blend_and_a_shape_each_slot(
     tmp_path: Path, write_scenario: Callable[[str, str], Path]
 ) -> None:
-    scenario, endpoint = _fleet(write_scenario, "invalid", 60.0)
-    record = tmp_path / "invalid.mcap"
+    """One fleet, three phases: every invalid request rejected with its reason while the
+    formation holds; a live set followed along its blend from the replied start, to the
+    millimetre; a shape that brings every follower to its slot."""
+    scenario, endpoint = _fleet(write_scenario, "live", 120.0)
+    record = tmp_path / "live.mcap"
     run = start_fleet(scenario, record, endpoint)
     try:
-        with FleetWatcher(endpoint, "invalid") as watch:
-            watch.wait_for(lambda s: s.sim_time_s >= 1.0)
-            for args, reason in BAD_REQUESTS:
-                result = _command(endpoint, "invalid", *args)
-                assert result.returncode == 1, (args, result.stdout, result.stderr)
-                assert result.stdout.startswith("rejected: "), result.stdout
-                assert reason in result.stdout, (args, result.stdout)
-                assert "Traceback" not in result.stderr
-                assert "request." not in result.stdout  # flags, not the request's fields
-            for args, flag, reason in BAD_INPUT:
-                result = _command(endpoint, "invalid", *args)
-                assert result.returncode == 2, (args, result.stdout, result.stderr)
-                (line,) = result.stderr.splitlines()
-                assert flag in line and reason in line, (args, line)
-                assert result.stdout == "" and "Traceback" not in result.stderr
-            with zenoh.open(client_config(endpoint)) as session:
-                for payload in (b"\x00\xffgarbage", b'{"request": {"kind": "set", "robot": 7}}',
-                                b'{"request": {"kind": "set", "robot": "f1", "l_m": "far"}}',
-                                b"[]"):
-                    replies = [r.ok for r in session.get(request_key("invalid"),
-                                                         payload=payload, timeout=5.0)]
-                    (answer,) = [json.loads(r.payload.to_bytes()) for r in replies if r]
-                    assert answer["accepted"] is False
-                    assert answer["reason"].startswith("malformed request")
-        usage = _command(endpoint, "invalid", "set", "f1", "--l-m", "abc")
-        assert usage.returncode == 2
+        with FleetWatcher(endpoint, "live") as watch:
+            watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 1.0)
+            _send_every_invalid_request(endpoint, "live")
+            set_s = _reply(_command(endpoint, "live", "set", "f1", "--l-m", "0.4",
+                                    "--phi-deg", "130", "--duration-s", "3", "--json"))["start_s"]
+            watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= set_s + 3.5,
+                           timeout_s=30.0)
+            shape_s = _reply(_command(endpoint, "live", "shape", "wedge", "--spacing-m", "0.35",
+                                      "--duration-s", "3", "--json"))["start_s"]
+            # 3 s of blend, then 3 s for the last millimetres (gains 1.5: e^-4.5)
+            for rid in ("leader", "f1", "f2", "f3"):
+                watch.wait_for(_reached(rid, shape_s + 6.0), timeout_s=30.0)
     finally:
-        _finish(run, endpoint, interrupt=True)
+        out = _finish(run, endpoint, interrupt=True)
+    assert "0 lost" in out
     log = load_series(record)
     for rid in ("f1", "f2", "f3"):
         s = log.robots[rid]
         t, err, ref = _sorted(s.sim_time_s, s.true_position_error_m, s.reference)
         # Started in formation (bar the first tick, before any leader state arrived): the
-        # requests, all sent after 1 s, never disturbed it.
-        assert err[t >= 1.0].max() < 1e-3, rid
-        assert np.ptp(ref[t >= 0.1, 0]) == 0.0  # no reference ever changed
-    logged = [m for m in LogReader(record).messages() if m.topic == replies_key("invalid")]
-    assert len(logged) == len(BAD_REQUESTS) + 4
+        # invalid requests, all sent after 1 s, never disturbed it.
+        before = (t >= 1.0) & (t < set_s)
+        assert err[before].max() < 1e-3, rid
+        assert np.ptp(ref[(t >= 0.1) & (t < set_s), 0]) == 0.0  # no reference changed
+    # The set: the reference is the blend from the replied start, tracked to millimetres.
+    f1 = log.robots["f1"]
+    t, ref, err = _sorted(f1.sim_time_s, f1.reference, f1.true_position_error_m)
+    blend_l = Blend(0.3, 0.1, set_s, 3.0)
+    blend_phi = Blend(math.radians(150.0), math.radians(-20.0), set_s, 3.0)
+    settled = (t >= 0.1) & (t < shape_s)  # after the first tick, before the shape
+    np.testing.assert_allclose(ref[settled, 0], [blend_l.sample(x)[0] for x in t[settled]],
+                               atol=1e-12)
+    np.testing.assert_allclose(ref[settled, 1], [blend_phi.sample(x)[0] for x in t[settled]],
+                               atol=1e-12)
+    during = (t >= set_s) & (t <= set_s + 3.0)
+    assert during.sum() >= 140
+    assert err[during].max() < 5e-3
+    # The shape: every follower in its slot at the end (the last tick all robots had when
+    # Ctrl-C stopped them, which need not be the same last tick).
+    end_s = min(float(s.sim_time_s.max()) for s in log.robots.values())
+    assert end_s >= shape_s + 6.0
+    at_end = {rid: int(np.flatnonzero(np.isclose(s.sim_time_s, end_s, atol=1e-9))[0])
+              for rid, s in log.robots.items()}
+    for slot in shape_slots("wedge", 0.35, "leader", ["f1", "f2", "f3"]):
+        follower, leader = log.robots[slot.robot_id], log.robots[slot.leader]
+        assert follower.leader_id is not None
+        pose_f = follower.pose[at_end[slot.robot_id]]
+        pose_l = leader.pose[at_end[slot.leader]]
+        rel = relative_position(pose_f, pose_l, 0.04)
+        want = slot.l_m * np.array([math.cos(slot.phi_rad), math.sin(slot.phi_rad)])
+        assert np.abs(rel - want).max() < 5e-3, slot
+    # Every request's reply and the commands are in the recording.
+    topics = [m.topic for m in LogReader(record).messages()]
+    assert topics.count(replies_key("live")) == len(BAD_REQUESTS) + len(MALFORMED) + 2
+    assert "formation/live/robot/f1/command" in topics
 
 
 def _pid_of(fragment: str, endpoint: str) -> int:

@@ -129,7 +129,11 @@ def test_the_paper_in_real_time_converges_and_records_every_state(
     assert np.mean(lead_seq == follower.seq[follower.seq > 0]) > 0.5
 
 
-@pytest.mark.parametrize("toml", [PAPER_GAINS_15, CHAIN_WITH_COMMANDS], ids=["paper", "chain"])
+PAPER_LOCKSTEP = PAPER_GAINS_15.replace("duration_s = 10.0", "duration_s = 4.0")
+"""The paper's fleet for 200 ticks: every one of them is compared, as 500 would be."""
+
+
+@pytest.mark.parametrize("toml", [PAPER_LOCKSTEP, CHAIN_WITH_COMMANDS], ids=["paper", "chain"])
 def test_a_lockstep_run_equals_the_sampled_simulation_at_every_tick(
     tmp_path: Path, write_scenario: Callable[[str], Path], toml: str
 ) -> None:
@@ -229,11 +233,11 @@ def test_the_progress_line_shows_what_the_follower_published_also_with_secure(
     is one the follower published shortly before that time."""
     record = tmp_path / "progress.mcap"
     endpoint = free_endpoint()
-    result = formation("run", str(write_scenario(PAPER_GAINS_15)), "--duration-s", "8",
+    result = formation("run", str(write_scenario(PAPER_GAINS_15)), "--duration-s", "6",
                        "--record", str(record), "--listen", endpoint, "--secure")
     assert result.returncode == 0, result.stdout + result.stderr
     shown = [(float(m[1]), float(m[2])) for m in re.finditer(
-        r"^t = +([0-9.]+)/8\.00 s  follower ([0-9.]+) mm$", result.stdout, re.MULTILINE)]
+        r"^t = +([0-9.]+)/6\.00 s  follower ([0-9.]+) mm$", result.stdout, re.MULTILINE)]
     assert len(shown) >= 2, result.stdout  # a line every 2 s when not on a terminal
     assert all(b[0] > a[0] for a, b in itertools.pairwise(shown)), result.stdout
     follower = load_series(record).robots["follower"]

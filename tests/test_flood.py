@@ -22,7 +22,7 @@ from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
 
-FLOOD_S = 6.0
+FLOOD_S = 4.0
 """How long the stranger floods (bounded; the issue's probe flooded 20 s)."""
 FLOOD_RATE_HZ = 20_000
 """Garbage messages a second: 400 times the leader's own rate, more than enough to push

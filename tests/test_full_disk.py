@@ -34,6 +34,10 @@ id = "f1"
 leader = "leader"
 """
 
+DISK_BYTES = 12_000
+"""The injected disk's size: room for the file's start and a few seconds of two robots'
+states (some 6 kB a second, compressed), so that it fills early in the run."""
+
 
 def _run(scenario: Path, record: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
     """``formation run`` to its end (the full disk ends it long before its 60 s)."""
@@ -70,19 +74,19 @@ def test_a_recorder_on_a_full_disk_stops_at_once_and_the_launcher_reports_it_cle
 ) -> None:
     scenario = write_scenario(FLEET.replace("{name}", "fulldisk"), "fulldisk")
     record = tmp_path / "fulldisk.mcap"
-    result = _run(scenario, record, {TEST_DISK_BYTES_ENV: "60000"})
+    result = _run(scenario, record, {TEST_DISK_BYTES_ENV: str(DISK_BYTES)})
     _check_the_aftermath(result, record, tmp_path)
-    assert record.stat().st_size <= 60_000
+    assert record.stat().st_size <= DISK_BYTES
 
 
 @pytest.fixture
 def small_tmpfs(tmp_path: Path) -> Iterator[Path]:
-    """A 96 KiB tmpfs, for as long as the test runs (skipped where none can be mounted)."""
+    """A 48 KiB tmpfs, for as long as the test runs (skipped where none can be mounted)."""
     mount = tmp_path / "small"
     mount.mkdir()
     if os.geteuid() != 0:
         pytest.skip("mounting a tmpfs needs root")
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=96k", "tmpfs", str(mount)],
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48k", "tmpfs", str(mount)],
                           capture_output=True, text=True, timeout=30)
     if made.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {made.stderr.strip()}")

@@ -1,4 +1,4 @@
-"""Hung processes (SIGSTOP, then SIGCONT) that are not robots: the launcher names a child
+"""Hung processes (SIGSTOP, then SIGCONT) that are not robots: the launcher names each child
 whose liveliness is gone while its process lives, within the lease, names it again when it
 answers, and counts the time it was away in the summary; a hung supervisor does not take
 the run down when it comes back."""
@@ -6,7 +6,6 @@ the run down when it comes back."""
 from __future__ import annotations
 
 import os
-import queue
 import signal
 import threading
 import time
@@ -43,26 +42,23 @@ class _Lines:
 
     def __init__(self, stream: object) -> None:
         self.seen: list[str] = []
-        self._queue: queue.Queue[str] = queue.Queue()
+        self._changed = threading.Condition()
         self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
         self._thread.start()
 
     def _read(self, stream: object) -> None:
         for line in stream:  # type: ignore[attr-defined]
-            self.seen.append(line)
-            self._queue.put(line)
+            with self._changed:
+                self.seen.append(line)
+                self._changed.notify_all()
 
-    def wait_for(self, text: str, timeout_s: float) -> float:
-        """Seconds until a line holding ``text`` came (failing the test after ``timeout_s``)."""
-        t0 = time.monotonic()
-        while True:
-            remaining = timeout_s - (time.monotonic() - t0)
-            assert remaining > 0, f"no line with {text!r} within {timeout_s} s: {self.seen}"
-            try:
-                if text in self._queue.get(timeout=remaining):
-                    return time.monotonic() - t0
-            except queue.Empty:
-                continue
+    def wait_for(self, text: str, timeout_s: float) -> None:
+        """Until a line holding ``text`` has come, in any order with others (failing the
+        test after ``timeout_s``)."""
+        with self._changed:
+            if not self._changed.wait_for(lambda: any(text in line for line in self.seen),
+                                          timeout=timeout_s):
+                raise AssertionError(f"no line with {text!r} within {timeout_s} s: {self.seen}")
 
     def rest(self) -> str:
         self._thread.join(timeout=30)
@@ -74,14 +70,15 @@ def _pid(endpoint: str, fragment: str) -> int:
     return int(line.split(":", 1)[0])
 
 
-@pytest.mark.parametrize(
-    ("role", "fragment"),
-    [("recorder", "supervisor.cli record"), ("supervisor", "supervisor.cli supervisor")],
-)
-def test_a_hung_child_is_named_within_the_lease_and_its_time_away_is_counted(
-    tmp_path: Path, write_scenario: Callable[[str, str], Path], role: str, fragment: str,
+HUNG = {"recorder": "supervisor.cli record", "supervisor": "supervisor.cli supervisor"}
+"""The children hung at once (role: what their command line holds): each is named, each
+answers again, and each one's time away is counted, in one run."""
+
+
+def test_hung_children_are_named_within_the_lease_and_their_time_away_is_counted(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:
-    name = f"hung{role}"
+    name = "hung"
     scenario = write_scenario(FLEET.format(name=name, duration=11.0), name)
     endpoint = free_endpoint()
     run = start_fleet(scenario, tmp_path / f"{name}.mcap", endpoint)
@@ -90,16 +87,21 @@ def test_a_hung_child_is_named_within_the_lease_and_its_time_away_is_counted(
     try:
         with FleetWatcher(endpoint, name) as watch:
             watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 2.0, 60.0)
-            pid = _pid(endpoint, fragment)
-            os.kill(pid, signal.SIGSTOP)
+            pids = [_pid(endpoint, fragment) for fragment in HUNG.values()]
+            for pid in pids:
+                os.kill(pid, signal.SIGSTOP)
+            t0 = time.monotonic()
             try:
-                named_after_s = lines.wait_for(f"{role} '{role}' is not answering",
-                                               NAMED_WITHIN_S + 1.0)
-                assert named_after_s < NAMED_WITHIN_S
-                threading.Event().wait(max(0.0, HUNG_S - named_after_s))  # the fault itself
+                for role in HUNG:
+                    lines.wait_for(f"{role} '{role}' is not answering", NAMED_WITHIN_S + 1.0)
+                    assert time.monotonic() - t0 < NAMED_WITHIN_S, role
+                # the fault itself
+                threading.Event().wait(max(0.0, HUNG_S - (time.monotonic() - t0)))
             finally:
-                os.kill(pid, signal.SIGCONT)
-            lines.wait_for(f"{role} '{role}' answers again after", 30.0)
+                for pid in pids:
+                    os.kill(pid, signal.SIGCONT)
+            for role in HUNG:
+                lines.wait_for(f"{role} '{role}' answers again after", 30.0)
         code = run.wait(timeout=120)
     finally:
         if run.poll() is None:
@@ -109,6 +111,8 @@ def test_a_hung_child_is_named_within_the_lease_and_its_time_away_is_counted(
     # The run went to its end: a supervisor back from a hang carried on instead of
     # taking its own lost link for every robot's death.
     assert code == 0, out
-    assert f"away (hung, not answering): {role} '{role}'" in out
+    away = next(line for line in out.splitlines() if line.startswith("away (hung"))
+    for role in HUNG:
+        assert f"{role} '{role}'" in away, away
     assert "exited with" not in out
     assert not processes_mentioning(endpoint)

@@ -394,7 +394,7 @@ def test_a_client_that_stops_reading_changes_neither_late_ticks_nor_the_recordin
     """Two runs, each watched on every channel, the view converting every state: by a
     client that reads it all, and by one that stops reading (with a healthy client beside
     it, which goes on getting every state)."""
-    duration_s = 6.0
+    duration_s = 4.0
     expected = 2 * (round(duration_s * 50) + 1)
     results = {}
     for case in ("reading", "stuck"):

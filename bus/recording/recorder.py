@@ -108,7 +108,8 @@ class RecorderStats:
         if self.over_cap:
             raw.append(f"{self.over_cap} valid ones kept raw past the cap of "
                        f"{MAX_CONTRACT_CHANNELS} channels")
-        dropped = f", {self.dropped} dropped (queue full)" if self.dropped else ""
+        dropped = (f", {self.dropped} dropped (queue full, or the writer stopped)"
+                   if self.dropped else "")
         return f"{self.kept} messages ({', '.join(raw)}){dropped}"
 
 
@@ -191,9 +192,11 @@ class Recorder:
         self._count_lock = threading.Lock()
         self._session = session
         self._stopped = False
-        # Closed in reverse on stop: the token and the subscriber are undeclared, the
-        # writer thread drains the queue and ends, the file is finished.
+        # Closed in reverse on stop: the subscriber is undeclared, the writer thread
+        # drains the queue and ends, the file is finished, and the token goes last (the
+        # launcher takes a token gone while the process still runs for a hang).
         with ExitStack() as resources:
+            resources.callback(lambda: self._token.undeclare())
             if open_output is not None:
                 self._writer = LogWriter(resources.enter_context(open_output(path)))
             else:
@@ -205,8 +208,8 @@ class Recorder:
             resources.callback(self._end_drain)
             resources.enter_context(session.declare_subscriber(fleet_pattern(fleet),
                                                                self._on_sample))
-            resources.enter_context(
-                session.liveliness().declare_token(alive_key(fleet, "recorder", name)))
+            # Declared after the subscriber: whoever sees it knows the recorder listens.
+            self._token = session.liveliness().declare_token(alive_key(fleet, "recorder", name))
             self._resources = resources.pop_all()
 
     def __enter__(self) -> Recorder:
@@ -223,17 +226,19 @@ class Recorder:
         data = sample.payload.to_bytes()
         with self._count_lock:
             self.stats.received += 1
-            if (self.failed.is_set() or self._queued >= MAX_QUEUED_MESSAGES
-                    or self._queued_bytes + len(data) > MAX_QUEUED_BYTES):
+            failed = self.failed.is_set()
+            drop = (failed or self._queued >= MAX_QUEUED_MESSAGES
+                    or self._queued_bytes + len(data) > MAX_QUEUED_BYTES)
+            if drop:
                 self.stats.dropped += 1
                 self.stats.dropped_bytes += len(data)
                 dropped = self.stats.dropped
             else:
                 self._queued += 1
                 self._queued_bytes += len(data)
-                dropped = 0
-        if dropped:
-            if dropped == 1 or dropped % 100_000 == 0:
+        if drop:
+            # After a write error the writer is gone, and its error already said so.
+            if not failed and (dropped == 1 or dropped % 100_000 == 0):
                 log.warning("dropped %d messages so far: the writer cannot keep up (queue "
                             "full at %d messages or %d MiB)", dropped, MAX_QUEUED_MESSAGES,
                             MAX_QUEUED_BYTES >> 20)
