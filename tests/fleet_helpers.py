@@ -1,4 +1,5 @@
-"""Helpers for tests that launch real fleets: free loopback ports, process checks."""
+"""Helpers for tests that launch real fleets: their scenario files, free loopback ports,
+process checks."""
 
 from __future__ import annotations
 
@@ -6,19 +7,57 @@ import os
 import socket
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 from bus.messages import RobotState
+from robots.scenario_toml import scenario_toml
 
 __all__ = [
+    "LINE_LEADER",
     "FleetWatcher",
+    "circle_chain",
+    "fleet_toml",
+    "follower",
     "formation",
     "free_endpoint",
     "processes_mentioning",
     "start_fleet",
     "wait_alive",
 ]
+
+LINE_LEADER: Mapping[str, Any] = {"id": "leader",
+                                  "trajectory": {"kind": "line", "speed_mps": 0.05}}
+"""The leader most fleet tests drive: a straight line at 5 cm/s."""
+
+
+def follower(robot_id: str, leader: str = "leader", **keys: Any) -> dict[str, Any]:
+    """A ``[[robots]]`` entry of a follower of ``leader``, with any other keys of one."""
+    return {"id": robot_id, "leader": leader, **keys}
+
+
+def fleet_toml(name: str, duration_s: float, *followers: Mapping[str, Any],
+               leader: Mapping[str, Any] = LINE_LEADER, **top: Any) -> str:
+    """A scenario file's text: fleet ``name`` for ``duration_s``, ``leader`` and then
+    ``followers`` as its robots, and ``top``'s keys and tables (``robot={...}``,
+    ``network={...}``, ``router={...}``, ``commands=[...]``); checked as a scenario."""
+    return scenario_toml({"name": name, "duration_s": duration_s, **top,
+                          "robots": [leader, *followers]})
+
+
+CIRCLE_LEADER: Mapping[str, Any] = {
+    "id": "leader", "trajectory": {"kind": "circle", "speed_mps": 0.05, "radius_m": 0.6}}
+
+
+def circle_chain(name: str, duration_s: float, **top: Any) -> str:
+    """The lockstep tests' fleet: a chain on a circle, leader -> f1 (starting off its
+    place) -> f2, with ``top``'s keys as in ``fleet_toml``."""
+    return fleet_toml(
+        name, duration_s,
+        follower("f1", initial_error={"ex_m": 0.05, "ey_m": -0.03, "etheta_deg": 10.0}),
+        follower("f2", "f1", l_m=0.25, phi_deg=180.0),
+        leader=CIRCLE_LEADER, **top)
 
 
 def free_endpoint(protocol: str = "tcp") -> str:

@@ -13,36 +13,23 @@ from pathlib import Path
 
 import pytest
 
-from fleet_helpers import formation, free_endpoint, processes_mentioning
+from fleet_helpers import fleet_toml, follower, formation, free_endpoint, processes_mentioning
 from robots.node.clock import TEST_CLOCK_OFFSETS_ENV
 from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
 
-SKEWED = """
-name = "{name}"
-duration_s = {duration}
-leader_timeout_s = 0.3
-[robot]
-gains = [1.5, 1.5]
-[network]
-loss = {loss}
-[[robots]]
-id = "leader"
-trajectory = {{ kind = "line", speed_mps = 0.05 }}
-[[robots]]
-id = "ahead"
-leader = "leader"
-phi_deg = 150.0
-[[robots]]
-id = "farahead"
-leader = "leader"
-phi_deg = 180.0
-[[robots]]
-id = "behind"
-leader = "leader"
-phi_deg = -150.0
-"""
+
+
+def _skewed(name: str, duration_s: float, loss: float) -> str:
+    """A leader and three followers around it, over a network losing ``loss`` of the
+    leader's states."""
+    return fleet_toml(name, duration_s, follower("ahead", phi_deg=150.0),
+                      follower("farahead", phi_deg=180.0), follower("behind", phi_deg=-150.0),
+                      leader_timeout_s=0.3, robot={"gains": [1.5, 1.5]},
+                      network={"loss": loss})
+
+
 OFFSETS = {"ahead": 0.15, "farahead": 2.0, "behind": -2.0}
 
 
@@ -62,7 +49,7 @@ def test_followers_with_skewed_clocks_track_and_analyze_names_each_offset(
     tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:
     record = tmp_path / "skew.mcap"
-    scenario = SKEWED.format(name="skew", duration=8.0, loss=0.0)
+    scenario = _skewed("skew", 8.0, loss=0.0)
     result = _run(write_scenario(scenario, "skew"), record)
     assert result.returncode == 0, result.stdout + result.stderr
     log = load_series(record)
@@ -92,7 +79,7 @@ def test_a_follower_that_never_gets_a_usable_leader_state_is_named_and_fails_the
     record = tmp_path / "starved.mcap"
     # Every leader state lost on the way: no follower ever has one to track (2 s show
     # that as well as 8 would).
-    scenario = SKEWED.format(name="starved", duration=2.0, loss=1.0)
+    scenario = _skewed("starved", 2.0, loss=1.0)
     result = _run(write_scenario(scenario, "starved"), record)
     assert result.returncode == 1, result.stdout + result.stderr
     for rid in OFFSETS:

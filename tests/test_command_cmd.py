@@ -21,7 +21,15 @@ from bus.keys import replies_key, request_key
 from bus.messages import RobotState
 from bus.recording import LogReader
 from bus.session import client_config
-from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
+from fleet_helpers import (
+    FleetWatcher,
+    fleet_toml,
+    follower,
+    formation,
+    free_endpoint,
+    processes_mentioning,
+    start_fleet,
+)
 from robots.controller import relative_position
 from robots.reference import Blend
 from supervisor.live.shapes import shape_slots
@@ -29,38 +37,16 @@ from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
 
-CHAIN = """
-name = "{name}"
-duration_s = {duration}
-on_failure = "continue"
-# Generous for a loaded 2-core CI machine; the health test measures against it.
-leader_timeout_s = 0.3
-[robot]
-gains = [1.5, 1.5]
-[[robots]]
-id = "leader"
-trajectory = {{ kind = "line", speed_mps = 0.05 }}
-[[robots]]
-id = "f1"
-leader = "leader"
-l_m = 0.3
-phi_deg = 150.0
-[[robots]]
-id = "f2"
-leader = "f1"
-l_m = 0.3
-phi_deg = 180.0
-[[robots]]
-id = "f3"
-leader = "leader"
-l_m = 0.3
-phi_deg = -150.0
-"""
-
-
-def _fleet(write_scenario: Callable[[str, str], Path], name: str, duration: float
+def _fleet(write_scenario: Callable[[str, str], Path], name: str, duration_s: float
            ) -> tuple[Path, str]:
-    return write_scenario(CHAIN.format(name=name, duration=duration), name), free_endpoint()
+    """A leader with f1 and f3 on either side behind it, f2 behind f1; its endpoint."""
+    text = fleet_toml(
+        name, duration_s,
+        follower("f1", l_m=0.3, phi_deg=150.0), follower("f2", "f1", l_m=0.3, phi_deg=180.0),
+        follower("f3", l_m=0.3, phi_deg=-150.0),
+        # Generous for a loaded 2-core CI machine; the health test measures against it.
+        leader_timeout_s=0.3, on_failure="continue", robot={"gains": [1.5, 1.5]})
+    return write_scenario(text, name), free_endpoint()
 
 
 def _command(endpoint: str, fleet: str, *args: str) -> subprocess.CompletedProcess[str]:
@@ -212,6 +198,14 @@ def test_invalid_requests_change_nothing_then_a_set_follows_its_blend_and_a_shap
     assert "formation/live/robot/f1/command" in topics
 
 
+def _status(endpoint: str, fleet: str) -> dict[str, Any]:
+    """``command status --json`` of the fleet (its stderr in the failure, if any)."""
+    result = _command(endpoint, fleet, "status", "--json")
+    assert result.returncode == 0, result.stdout + result.stderr
+    status: dict[str, Any] = json.loads(result.stdout)
+    return status
+
+
 def _pid_of(fragment: str, endpoint: str) -> int:
     (line,) = [p for p in processes_mentioning(endpoint) if fragment in p and "python" in p]
     return int(line.split(":", 1)[0])
@@ -236,7 +230,7 @@ def test_a_killed_leader_sends_its_follower_to_holding_and_a_restart_resumes_tra
             assert (held.stamp_ns - killed_ns) / 1e9 <= timeout_s + 3 / 50
             # Its own follower sees it stopped and keeps following it.
             watch.wait_for(lambda s: s.robot_id == "f2" and s.mode == "tracking", after=i)
-            status = json.loads(_command(endpoint, "health", "status", "--json").stdout)
+            status = _status(endpoint, "health")
             alive = {r["robot_id"]: r["alive"] for r in status["robots"]}
             assert alive == {"leader": False, "f1": True, "f2": True, "f3": True}
             restarted = subprocess.Popen(
@@ -247,7 +241,7 @@ def test_a_killed_leader_sends_its_follower_to_holding_and_a_restart_resumes_tra
             j, first = watch.wait_for(lambda s: s.robot_id == "leader" and s.seq > last_before.seq,
                                       after=i, timeout_s=20.0)
             watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking", after=j)
-            status = json.loads(_command(endpoint, "health", "status", "--json").stdout)
+            status = _status(endpoint, "health")
             assert all(r["alive"] for r in status["robots"])
             # The restarted leader carried on from where it was, not from its start pose.
             last = [s for s in watch.states[:i] if s.robot_id == "leader"][-1]

@@ -18,28 +18,13 @@ import zenoh
 from bus.keys import command_key
 from bus.messages import FormationCommand, RobotState
 from bus.session import client_config
-from fleet_helpers import FleetWatcher, formation, free_endpoint, start_fleet
+from fleet_helpers import FleetWatcher, fleet_toml, follower, formation, free_endpoint, start_fleet
 
 pytestmark = pytest.mark.fleet
 
-SCENARIO = """
-name = "direct"
-duration_s = 60.0
-[[robots]]
-id = "leader"
-trajectory = { kind = "line", speed_mps = 0.05 }
-[[robots]]
-id = "follower"
-leader = "leader"
-[[robots]]
-id = "tail"
-leader = "follower"
-[[commands]]
-at_s = 0.5
-robot = "follower"
-l_m = 0.35
-duration_s = 0.0
-"""
+SCENARIO = fleet_toml(
+    "direct", 60.0, follower("follower"), follower("tail", "follower"),
+    commands=[{"at_s": 0.5, "robot": "follower", "l_m": 0.35, "duration_s": 0.0}])
 """The follower starts at l* = 0.3 m; its one scheduled change is a step to 0.35 m. The
 tail follows it."""
 

@@ -13,47 +13,40 @@ import signal
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
 
 from bus.recording import LogReader
-from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
+from fleet_helpers import (
+    LINE_LEADER,
+    FleetWatcher,
+    fleet_toml,
+    follower,
+    formation,
+    free_endpoint,
+    processes_mentioning,
+    start_fleet,
+)
 from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
 
-FLEET = """
-name = "{name}"
-duration_s = {duration}
-leader_timeout_s = 0.3
-[robot]
-gains = [1.5, 1.5]
-[[robots]]
-id = "leader"
-trajectory = {{ kind = "line", speed_mps = 0.05 }}
-{leader_extra}
-[[robots]]
-id = "f1"
-leader = "leader"
-{f1_extra}
-[[robots]]
-id = "f2"
-leader = "f1"
-l_m = 0.3
-phi_deg = 180.0
-{f2_extra}
-"""
 
 
 class Fleet:
     """A running fleet under test: its launcher, endpoint and a watcher of its states."""
 
     def __init__(self, tmp: Path, write: Callable[[str, str], Path], name: str,
-                 duration: float = 30.0, **extra: str) -> None:
-        text = FLEET.format(name=name, duration=duration,
-                            leader_extra=extra.get("leader", ""), f1_extra=extra.get("f1", ""),
-                            f2_extra=extra.get("f2", ""))
+                 duration: float = 30.0, **extra: dict[str, Any]) -> None:
+        """A chain leader -> f1 -> f2, each robot's entry with ``extra``'s keys for it
+        (by robot id)."""
+        text = fleet_toml(name, duration,
+                          follower("f1", **extra.get("f1", {})),
+                          follower("f2", "f1", l_m=0.3, phi_deg=180.0, **extra.get("f2", {})),
+                          leader={**LINE_LEADER, **extra.get("leader", {})},
+                          leader_timeout_s=0.3, robot={"gains": [1.5, 1.5]})
         self.name = name
         self.record = tmp / f"{name}.mcap"
         self.endpoint = free_endpoint()
@@ -96,7 +89,7 @@ def fleet(tmp_path: Path, write_scenario: Callable[[str, str], Path]
           ) -> Iterator[Callable[..., Fleet]]:
     made: list[Fleet] = []
 
-    def make(name: str, duration: float = 30.0, **extra: str) -> Fleet:
+    def make(name: str, duration: float = 30.0, **extra: dict[str, Any]) -> Fleet:
         f = Fleet(tmp_path, write_scenario, name, duration, **extra)
         made.append(f)
         return f
@@ -126,7 +119,7 @@ def test_a_killed_follower_stops_the_run_with_its_name_and_the_recording_is_fini
 def test_a_killed_follower_with_restart_on_failure_rejoins_where_it_was(
     fleet: Callable[..., Fleet],
 ) -> None:
-    f = fleet("restartf", f2='restart = "on-failure"')
+    f = fleet("restartf", f2={"restart": "on-failure"})
     os.kill(f.pid("--id f2"), signal.SIGKILL)
     before = [s for s in f.watch.states if s.robot_id == "f2"][-1]
     _, back = f.watch.wait_for(lambda s: s.robot_id == "f2" and s.seq > before.seq, 30.0)
@@ -143,7 +136,7 @@ def test_a_killed_follower_with_restart_on_failure_rejoins_where_it_was(
 def test_a_killed_fleet_leader_with_restart_sends_followers_to_holding_and_back(
     fleet: Callable[..., Fleet],
 ) -> None:
-    f = fleet("killl", leader='restart = "on-failure"')
+    f = fleet("killl", leader={"restart": "on-failure"})
     n = len(f.watch.states)
     leader = f.pid("--id leader")
     # Stopped first: a restart from the fork server can be back within the leader timeout

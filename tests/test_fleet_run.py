@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from fleet_helpers import formation, free_endpoint, processes_mentioning
+from fleet_helpers import circle_chain, formation, free_endpoint, processes_mentioning
 from robots.fleet import build_fleet, tick_phases
 from robots.scenario import load_scenario
 from robots.simulation import simulate
@@ -30,38 +30,11 @@ duration_s = 10.0
 gains = [1.5, 1.5]
 """
 
-CHAIN_WITH_COMMANDS = """
-name = "chain"
-duration_s = 6.0
-[[robots]]
-id = "leader"
-trajectory = { kind = "circle", speed_mps = 0.05, radius_m = 0.6 }
-[[robots]]
-id = "f1"
-leader = "leader"
-initial_error = { ex_m = 0.05, ey_m = -0.03, etheta_deg = 10.0 }
-[[robots]]
-id = "f2"
-leader = "f1"
-l_m = 0.25
-phi_deg = 180.0
-[[commands]]
-at_s = 0.2
-robot = "f1"
-l_m = 0.4
-duration_s = 2.0
-[[commands]]
-at_s = 1.0
-robot = "f2"
-phi_deg = 150.0
-duration_s = 3.0
-[[commands]]
-at_s = 3.5
-robot = "f1"
-l_m = 0.3
-phi_deg = 100.0
-duration_s = 1.5
-"""
+CHAIN_WITH_COMMANDS = circle_chain("chain", 6.0, commands=[
+    {"at_s": 0.2, "robot": "f1", "l_m": 0.4, "duration_s": 2.0},
+    {"at_s": 1.0, "robot": "f2", "phi_deg": 150.0, "duration_s": 3.0},
+    {"at_s": 3.5, "robot": "f1", "l_m": 0.3, "phi_deg": 100.0, "duration_s": 1.5},
+])
 
 
 def _ten_robots(name: str, duration_s: float) -> str:

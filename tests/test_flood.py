@@ -17,7 +17,14 @@ import zenoh
 from bus.keys import state_key
 from bus.recording import LogReader
 from bus.session import client_config
-from fleet_helpers import FleetWatcher, free_endpoint, processes_mentioning, start_fleet
+from fleet_helpers import (
+    FleetWatcher,
+    fleet_toml,
+    follower,
+    free_endpoint,
+    processes_mentioning,
+    start_fleet,
+)
 from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
@@ -42,19 +49,8 @@ RSS_BOUND_MB = 150.0
 """The recorder's resident memory at most: its idle ~50 MB and its queue's 32 MiB bound,
 with room for the allocator (``tests/test_recorder.py`` checks the bound itself)."""
 
-FLEET = """
-name = "flood"
-duration_s = 40.0
-leader_timeout_s = 0.3
-[robot]
-gains = [1.5, 1.5]
-[[robots]]
-id = "leader"
-trajectory = { kind = "line", speed_mps = 0.05 }
-[[robots]]
-id = "f1"
-leader = "leader"
-"""
+FLEET = fleet_toml("flood", 40.0, follower("f1"), leader_timeout_s=0.3,
+                   robot={"gains": [1.5, 1.5]})
 
 
 def _rss_mb(pid: int) -> float:

@@ -19,20 +19,15 @@ from pathlib import Path
 import pytest
 
 from bus.recording.recorder import TEST_DISK_BYTES_ENV
-from fleet_helpers import formation, free_endpoint, processes_mentioning
+from fleet_helpers import fleet_toml, follower, formation, free_endpoint, processes_mentioning
 
 pytestmark = pytest.mark.fleet
 
-FLEET = """
-name = "{name}"
-duration_s = 60.0
-[[robots]]
-id = "leader"
-trajectory = { kind = "line", speed_mps = 0.05 }
-[[robots]]
-id = "f1"
-leader = "leader"
-"""
+
+def _fleet(name: str) -> str:
+    """Two robots for a minute: the full disk ends the run long before."""
+    return fleet_toml(name, 60.0, follower("f1"))
+
 
 DISK_BYTES = 12_000
 """The injected disk's size: room for the file's start and a few seconds of two robots'
@@ -72,7 +67,7 @@ def _check_the_aftermath(result: subprocess.CompletedProcess[str], record: Path,
 def test_a_recorder_on_a_full_disk_stops_at_once_and_the_launcher_reports_it_cleanly(
     tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:
-    scenario = write_scenario(FLEET.replace("{name}", "fulldisk"), "fulldisk")
+    scenario = write_scenario(_fleet("fulldisk"), "fulldisk")
     record = tmp_path / "fulldisk.mcap"
     result = _run(scenario, record, {TEST_DISK_BYTES_ENV: str(DISK_BYTES)})
     _check_the_aftermath(result, record, tmp_path)
@@ -99,7 +94,7 @@ def small_tmpfs(tmp_path: Path) -> Iterator[Path]:
 def test_a_recorder_on_a_real_full_filesystem_stops_the_same_way(
     tmp_path: Path, write_scenario: Callable[[str, str], Path], small_tmpfs: Path,
 ) -> None:
-    scenario = write_scenario(FLEET.replace("{name}", "tmpfs"), "tmpfs")
+    scenario = write_scenario(_fleet("tmpfs"), "tmpfs")
     # The recording on the small filesystem, its logs beside it: those fill it too, and
     # the launcher must cope with log files it can no longer write.
     record = small_tmpfs / "tmpfs.mcap"

@@ -19,22 +19,20 @@ import pytest
 import zenoh
 
 from bus.session import ACCEPT_PENDING, ACCEPT_TIMEOUT_MS, client_config, router_config
-from fleet_helpers import formation, free_endpoint, processes_mentioning, start_fleet
+from fleet_helpers import (
+    fleet_toml,
+    follower,
+    formation,
+    free_endpoint,
+    processes_mentioning,
+    start_fleet,
+)
 
 SILENT_SOCKETS = 300
 STATUS_BOUND_S = 10.0
 """A fresh ``formation command status`` process, start-up included (about 1 s here)."""
 
-FLEET = """
-name = "besieged"
-duration_s = 120.0
-[[robots]]
-id = "leader"
-trajectory = { kind = "line", speed_mps = 0.05 }
-[[robots]]
-id = "follower"
-leader = "leader"
-"""
+FLEET = fleet_toml("besieged", 120.0, follower("follower"))
 
 
 def test_the_router_keeps_more_handshakes_pending_and_for_less_time_than_zenohs_default(

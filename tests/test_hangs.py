@@ -15,7 +15,14 @@ from pathlib import Path
 import pytest
 
 from bus.session import DEFAULT_LEASE_MS
-from fleet_helpers import FleetWatcher, free_endpoint, processes_mentioning, start_fleet
+from fleet_helpers import (
+    FleetWatcher,
+    fleet_toml,
+    follower,
+    free_endpoint,
+    processes_mentioning,
+    start_fleet,
+)
 
 pytestmark = pytest.mark.fleet
 
@@ -24,17 +31,6 @@ HUNG_S = 5.0
 NAMED_WITHIN_S = DEFAULT_LEASE_MS / 1000 + 2.0
 """The lease, then the launcher's half-second grace and a loaded machine's slack."""
 
-FLEET = """
-name = "{name}"
-duration_s = {duration}
-leader_timeout_s = 0.3
-[[robots]]
-id = "leader"
-trajectory = {{ kind = "line", speed_mps = 0.05 }}
-[[robots]]
-id = "f1"
-leader = "leader"
-"""
 
 
 class _Lines:
@@ -79,7 +75,7 @@ def test_hung_children_are_named_within_the_lease_and_their_time_away_is_counted
     tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:
     name = "hung"
-    scenario = write_scenario(FLEET.format(name=name, duration=11.0), name)
+    scenario = write_scenario(fleet_toml(name, 11.0, follower("f1"), leader_timeout_s=0.3), name)
     endpoint = free_endpoint()
     run = start_fleet(scenario, tmp_path / f"{name}.mcap", endpoint)
     assert run.stdout is not None

@@ -20,21 +20,15 @@ from pathlib import Path
 import pytest
 from hostile_logs import write_states
 
+from fleet_helpers import fleet_toml, follower
+
 pytestmark = pytest.mark.fleet
 
 BOUND_S = 1.0
 """From the signal to the process's end (the issue's bound)."""
 _HELPER = Path(__file__).with_name("prompt_progress.py")
-LONG = """
-name = "long"
-duration_s = 20000.0
-[[robots]]
-id = "leader"
-trajectory = { kind = "line", speed_mps = 0.05 }
-[[robots]]
-id = "follower"
-leader = "leader"
-"""
+LONG = fleet_toml("long", 20000.0, follower("follower"))
+"""A scenario that simulates for minutes."""
 
 
 @pytest.fixture(scope="module")

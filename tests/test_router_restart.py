@@ -14,11 +14,21 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from fleet_helpers import FleetWatcher, formation, free_endpoint, processes_mentioning, start_fleet
+from fleet_helpers import (
+    FleetWatcher,
+    circle_chain,
+    fleet_toml,
+    follower,
+    formation,
+    free_endpoint,
+    processes_mentioning,
+    start_fleet,
+)
 from robots.scenario import load_scenario
 from robots.simulation import simulate
 from supervisor.offline.log_series import load_series
@@ -29,30 +39,10 @@ OUTAGE_S = 2.0
 """How long the router stays down: the fault itself (the issue's probe used 2 s), not a
 wait for anything."""
 
-FLEET = """
-name = "{name}"
-duration_s = {duration}
-leader_timeout_s = 0.3
-{router}
-[robot]
-gains = [1.5, 1.5]
-[[robots]]
-id = "leader"
-trajectory = {{ kind = "line", speed_mps = 0.05 }}
-[[robots]]
-id = "f1"
-leader = "leader"
-l_m = 0.3
-{commands}
-"""
-
-CHANGE = """
-[[commands]]
-at_s = {at_s}
-robot = "f1"
-l_m = 0.4
-duration_s = 1.0
-"""
+def _fleet(name: str, duration_s: float, **top: Any) -> str:
+    """A leader and one follower, with ``top``'s keys (``router``, ``commands``)."""
+    return fleet_toml(name, duration_s, follower("f1", l_m=0.3), leader_timeout_s=0.3,
+                      robot={"gains": [1.5, 1.5]}, **top)
 
 
 def _spawn(*args: str, log: Path) -> subprocess.Popen[bytes]:
@@ -98,8 +88,8 @@ def test_a_router_killed_and_restarted_ends_nothing_and_the_supervisor_goes_on(
 ) -> None:
     # The change is due 0.5 s after the kill at sim time 3 (it is sent 0.5 s ahead of
     # its start): it falls in the outage and must go out when the router is back.
-    scenario = write_scenario(FLEET.format(name="rr", duration=10.0, router="",
-                                           commands=CHANGE.format(at_s=4.0)), "rr")
+    change = {"at_s": 4.0, "robot": "f1", "l_m": 0.4, "duration_s": 1.0}
+    scenario = write_scenario(_fleet("rr", 10.0, commands=[change]), "rr")
     endpoint = free_endpoint()
     connect = ["--connect", endpoint]
     record = tmp_path / "rr.mcap"
@@ -149,9 +139,7 @@ def test_a_router_killed_and_restarted_ends_nothing_and_the_supervisor_goes_on(
 def test_formation_run_restarts_a_killed_router_under_its_restart_rule_and_says_so(
     tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:
-    scenario = write_scenario(FLEET.format(
-        name="rrun", duration=8.0, router='[router]\nrestart = "on-failure"', commands=""),
-        "rrun")
+    scenario = write_scenario(_fleet("rrun", 8.0, router={"restart": "on-failure"}), "rrun")
     endpoint = free_endpoint()
     run = start_fleet(scenario, tmp_path / "rrun.mcap", endpoint)
     try:
@@ -174,29 +162,9 @@ def test_formation_run_restarts_a_killed_router_under_its_restart_rule_and_says_
     assert not processes_mentioning(endpoint)
 
 
-LOCKSTEP_CHAIN = """
-name = "rrls"
-duration_s = 60.0
-[router]
-restart = "on-failure"
-[[robots]]
-id = "leader"
-trajectory = { kind = "circle", speed_mps = 0.05, radius_m = 0.6 }
-[[robots]]
-id = "f1"
-leader = "leader"
-initial_error = { ex_m = 0.05, ey_m = -0.03, etheta_deg = 10.0 }
-[[robots]]
-id = "f2"
-leader = "f1"
-l_m = 0.25
-phi_deg = 180.0
-[[commands]]
-at_s = 45.0
-robot = "f2"
-phi_deg = 150.0
-duration_s = 2.0
-"""
+LOCKSTEP_CHAIN = circle_chain(
+    "rrls", 60.0, router={"restart": "on-failure"},
+    commands=[{"at_s": 45.0, "robot": "f2", "phi_deg": 150.0, "duration_s": 2.0}])
 
 
 def test_a_lockstep_run_through_a_router_restart_still_equals_the_sampled_simulation(

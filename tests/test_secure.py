@@ -18,23 +18,19 @@ from bus.keys import alive_key, command_key, request_key, state_key
 from bus.messages import FormationCommand, Pose2D, RobotState, Twist2D, WheelSpeeds
 from bus.recording import LogReader
 from bus.session import client_config
-from fleet_helpers import formation, free_endpoint, processes_mentioning, start_fleet
+from fleet_helpers import (
+    fleet_toml,
+    follower,
+    formation,
+    free_endpoint,
+    processes_mentioning,
+    start_fleet,
+)
 from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
 
-SCENARIO = """
-name = "guarded"
-duration_s = 60.0
-[robot]
-gains = [1.5, 1.5]
-[[robots]]
-id = "leader"
-trajectory = { kind = "line", speed_mps = 0.05 }
-[[robots]]
-id = "follower"
-leader = "leader"
-"""
+SCENARIO = fleet_toml("guarded", 60.0, follower("follower"), robot={"gains": [1.5, 1.5]})
 
 
 def _status(endpoint: str, operator: Path, *, required: bool = True
