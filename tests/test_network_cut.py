@@ -1,31 +1,25 @@
 """A network cut between machines, with real processes in Linux network namespaces: the
 follower across the cut holds, and tracks again by itself when the link returns.
 
-Three namespaces stand for three machines: the router's (with the supervisor and a probe
-that prints what the router forwards), group A (the fleet leader) and group B (two
-followers), joined to the router's by veth pairs on private /30 subnets that exist only
-inside these namespaces. The cut is made on the router's side of A's link. Needs root
-(``ip netns add``); skipped elsewhere.
+Three namespaces stand for three machines (``tests/netns.py``): the router's (with the
+supervisor and a probe that prints what the router forwards), group A (the fleet leader)
+and group B (two followers), joined by a bridge on a private subnet that exists only
+inside these namespaces. The cut is made on A's link alone. Needs root (``ip netns
+add``); skipped elsewhere.
 """
 
 from __future__ import annotations
 
-import contextlib
-import json
-import os
-import re
-import shutil
-import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
 
+import netns
 import pytest
+from netns import LIFETIME_S, CutHow, Event, Network, Probe, Processes
 
 from bus.messages import FleetStatus, RobotState, decode
 
@@ -41,12 +35,8 @@ MARGIN_TICKS = 5
 """Holding comes within a tick of the timeout; the rest is for a loaded 2-core machine."""
 LEASE_S = 3.0
 """bus.session.DEFAULT_LEASE_MS."""
-LIFETIME_S = 120
-"""Every process is started under ``timeout``, so none outlives a test run that died."""
 REPO = Path(__file__).resolve().parent.parent
 PROBE = Path(__file__).resolve().parent / "netns_probe.py"
-SUBNETS = {"a": "10.250.1", "b": "10.250.2"}
-"""Router side ``.1``, group side ``.2`` of a /30, inside the namespaces only."""
 
 SCENARIO = f"""
 name = "{FLEET}"
@@ -68,260 +58,17 @@ l_m = 0.3
 phi_deg = 180.0
 """
 GROUPS = {"leader": "a", "f1": "b", "f2": "b"}
-
-
-# -- namespaces --------------------------------------------------------------------------------
-
-
-def _run(*argv: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(argv, capture_output=True, text=True, timeout=10.0, check=False)
-
-
-def _run_bounded(argv: list[str]) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(argv, capture_output=True, text=True, timeout=30.0, check=False,
-                          cwd=REPO)
-
-
-def _checked(*argv: str) -> None:
-    done = _run(*argv)
-    if done.returncode != 0:
-        raise RuntimeError(f"{' '.join(argv)}: {done.stderr.strip()}")
-
-
-class _Network:
-    """The router's namespace and two group namespaces, each joined to the router's by a
-    veth pair (``veth-a``/``veth-b`` in the router's namespace, ``veth-r`` in a group's)."""
-
-    PREFIX = "fmcut"
-
-    def __init__(self, tag: str) -> None:
-        self.router = f"{self.PREFIX}{tag}r"
-        self.groups = {g: f"{self.PREFIX}{tag}{g}" for g in SUBNETS}
-        self.created: list[str] = []
-
-    @property
-    def namespaces(self) -> list[str]:
-        return [self.router, *self.groups.values()]
-
-    def router_ip(self, group: str) -> str:
-        return f"{SUBNETS[group]}.1"
-
-    def create(self) -> None:
-        for ns in self.namespaces:
-            _checked("ip", "netns", "add", ns)
-            self.created.append(ns)
-            _checked("ip", "-n", ns, "link", "set", "lo", "up")
-        for group, ns in self.groups.items():
-            here, there = f"veth-{group}", "veth-r"
-            _checked("ip", "-n", self.router, "link", "add", here, "type", "veth",
-                     "peer", "name", there, "netns", ns)
-            _checked("ip", "-n", self.router, "addr", "add", f"{SUBNETS[group]}.1/30",
-                     "dev", here)
-            _checked("ip", "-n", ns, "addr", "add", f"{SUBNETS[group]}.2/30", "dev", there)
-            _checked("ip", "-n", self.router, "link", "set", here, "up")
-            _checked("ip", "-n", ns, "link", "set", there, "up")
-
-    def cut(self, group: str, how: str) -> None:
-        """``link-down``: the router's end goes down (both ends lose carrier).
-        ``blackhole``: both ends stay up but drop every packet they send (a pfifo queue
-        of length 0 never takes a packet), as when a cable breaks beyond a switch."""
-        if how == "link-down":
-            _checked("ip", "-n", self.router, "link", "set", f"veth-{group}", "down")
-        else:
-            for ns, dev in ((self.router, f"veth-{group}"), (self.groups[group], "veth-r")):
-                _checked("ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev", dev,
-                         "root", "pfifo", "limit", "0")
-
-    def restore(self, group: str, how: str) -> None:
-        if how == "link-down":
-            _checked("ip", "-n", self.router, "link", "set", f"veth-{group}", "up")
-        else:
-            for ns, dev in ((self.router, f"veth-{group}"), (self.groups[group], "veth-r")):
-                _checked("ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev", dev, "root")
-
-    def pids(self) -> list[int]:
-        return _pids_in(self.created)
-
-    def delete(self) -> None:
-        _delete_namespaces(self.created)
-        self.created.clear()
-
-
-def _pids_in(namespaces: list[str]) -> list[int]:
-    found: list[int] = []
-    for ns in namespaces:
-        found += [int(p) for p in _run("ip", "netns", "pids", ns).stdout.split()]
-    return found
-
-
-def _delete_namespaces(namespaces: list[str]) -> None:
-    """Kill what still runs inside (only these tests' processes can), then delete the
-    namespaces, which removes their veths."""
-    for pid in _pids_in(namespaces):
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGKILL)
-    for ns in reversed(namespaces):
-        _run("ip", "netns", "del", ns)
-
-
-def _delete_stale_namespaces() -> None:
-    """Namespaces of earlier runs whose test process died (SIGKILL) before its cleanup."""
-    pattern = re.compile(rf"^{_Network.PREFIX}(\d+)[a-z]$")
-    stale = []
-    for line in _run("ip", "netns", "list").stdout.splitlines():
-        match = pattern.match(line.split(" ", 1)[0])
-        if match and not Path(f"/proc/{match.group(1)}").exists():
-            stale.append(match.group(0))
-    _delete_namespaces(stale)
+GROUPS_IN_ORDER = ["a", "b"]
 
 
 @pytest.fixture
-def network() -> Iterator[_Network]:
-    if sys.platform != "linux" or os.geteuid() != 0:
-        pytest.skip("network namespaces need root on Linux")
-    if shutil.which("ip") is None or shutil.which("timeout") is None:
-        pytest.skip("needs iproute2's ip and coreutils' timeout")
-    _delete_stale_namespaces()
-    net = _Network(str(os.getpid()))
-    try:
-        try:
-            net.create()
-        except RuntimeError as exc:
-            pytest.skip(f"cannot build network namespaces here (no CAP_SYS_ADMIN?): {exc}")
+def network() -> Iterator[Network]:
+    """The router's namespace and the two groups', all on one bridge (``tests/netns.py``)."""
+    with netns.network(["r", *GROUPS_IN_ORDER]) as net:
         yield net
-    finally:
-        net.delete()
 
 
-# -- processes ---------------------------------------------------------------------------------
-
-
-class _Processes:
-    """Processes started inside namespaces, each in its own process group and under
-    ``timeout``; ``stop()`` ends them all (SIGTERM, then SIGKILL)."""
-
-    def __init__(self, log_dir: Path) -> None:
-        self.log_dir = log_dir
-        self.running: dict[str, subprocess.Popen[str]] = {}
-        self._logs: list[IO[str]] = []
-
-    def start(self, ns: str, name: str, *argv: str, capture: bool = False
-              ) -> subprocess.Popen[str]:
-        log = (self.log_dir / f"{name}.log").open("w", encoding="utf-8")
-        self._logs.append(log)
-        proc = subprocess.Popen(
-            ["ip", "netns", "exec", ns, "timeout", "-k", "5", str(LIFETIME_S),
-             sys.executable, *argv],
-            stdout=subprocess.PIPE if capture else log, stderr=log, text=True, cwd=REPO,
-            start_new_session=True,
-        )
-        self.running[name] = proc
-        return proc
-
-    def check_running(self) -> None:
-        """Fail at once, with its log, when a process ended before the test ended it."""
-        for name, proc in self.running.items():
-            if proc.poll() is not None:
-                tail = (self.log_dir / f"{name}.log").read_text()[-3000:]
-                raise AssertionError(f"{name} exited early ({proc.returncode}):\n{tail}")
-
-    def formation(self, ns: str, name: str, *args: str) -> subprocess.Popen[str]:
-        return self.start(ns, name, "-m", "supervisor.cli", *args)
-
-    def stop(self) -> None:
-        for proc in self.running.values():
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGTERM)
-        for proc in self.running.values():
-            try:
-                proc.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=10.0)
-        for log in self._logs:
-            log.close()
-
-    def logs(self) -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text()[-3000:]}"
-                         for p in sorted(self.log_dir.glob("*.log")))
-
-
-@dataclass(frozen=True)
-class _Event:
-    kind: str
-    received_ns: int
-    state: RobotState | None = None
-    key: str = ""
-    alive: bool = False
-
-
-class _Probe:
-    """Reads the probe's JSON lines into ``events``, so the test waits on a message
-    (bounded) instead of sleeping."""
-
-    def __init__(self, proc: subprocess.Popen[str], check: Callable[[], None]) -> None:
-        self.events: list[_Event] = []
-        self._check = check
-        self.changed = threading.Condition()
-        assert proc.stdout is not None
-        self._thread = threading.Thread(target=self._read, args=(proc.stdout,), daemon=True)
-        self._thread.start()
-
-    def _read(self, stream: IO[str]) -> None:
-        with stream:
-            self._parse(stream)
-
-    def _parse(self, stream: IO[str]) -> None:
-        for line in stream:
-            raw = json.loads(line)
-            state = None
-            if raw["kind"] == "state":
-                state = decode(RobotState, json.dumps(raw["state"]).encode())
-            event = _Event(raw["kind"], raw["received_ns"], state, raw.get("key", ""),
-                           raw.get("alive", False))
-            with self.changed:
-                self.events.append(event)
-                self.changed.notify_all()
-
-    def wait_for(self, predicate: Callable[[_Event], bool], what: str, timeout_s: float,
-                 after: int = 0) -> tuple[int, _Event]:
-        """The first event from index ``after`` on that satisfies ``predicate``; fails
-        after ``timeout_s``, or as soon as one of the test's processes has ended."""
-        deadline = time.monotonic() + timeout_s
-        with self.changed:
-            i = after
-            while True:
-                while i < len(self.events):
-                    if predicate(self.events[i]):
-                        return i, self.events[i]
-                    i += 1
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise AssertionError(f"no {what} within {timeout_s} s")
-                self.changed.wait(min(remaining, 0.5))
-                self._check()
-
-    def dump(self, path: Path) -> None:
-        with self.changed, path.open("w", encoding="utf-8") as out:
-            for e in self.events:
-                state = None if e.state is None else e.state.model_dump()
-                out.write(json.dumps({"kind": e.kind, "received_ns": e.received_ns,
-                                      "key": e.key, "alive": e.alive, "state": state}) + "\n")
-
-    def state_of(self, robot: str, mode: str | None = None, min_seq: int = -1
-                 ) -> Callable[[_Event], bool]:
-        def match(e: _Event) -> bool:
-            return (e.state is not None and e.state.robot_id == robot and e.state.seq > min_seq
-                    and (mode is None or e.state.mode == mode))
-        return match
-
-    def states(self, robot: str, start: int = 0, stop: int | None = None) -> list[RobotState]:
-        with self.changed:
-            chosen = self.events[start:stop]
-        return [e.state for e in chosen if e.state is not None and e.state.robot_id == robot]
-
-
-def _alive_event(robot: str, alive: bool) -> Callable[[_Event], bool]:
+def _alive_event(robot: str, alive: bool) -> Callable[[Event], bool]:
     return lambda e: (e.kind == "alive" and e.key.endswith(f"/robot/{robot}")
                       and e.alive == alive)
 
@@ -329,27 +76,28 @@ def _alive_event(robot: str, alive: bool) -> Callable[[_Event], bool]:
 # -- the test ----------------------------------------------------------------------------------
 
 
-def _start_fleet(network: _Network, procs: _Processes, scenario: str) -> _Probe:
+def _start_fleet(network: Network, procs: Processes, scenario: str) -> Probe:
     """Router, probe and supervisor in the router's namespace, each robot in its group's."""
     local = f"tcp/127.0.0.1:{PORT}"
-    procs.formation(network.router, "router", "router", "--listen", f"tcp/0.0.0.0:{PORT}")
-    probe = _Probe(procs.start(network.router, "probe", str(PROBE), "--connect", local,
-                               "--fleet", FLEET, "--max-s", str(LIFETIME_S), capture=True),
-                   procs.check_running)
+    procs.formation(network.hosts["r"], "router", "router", "--listen", f"tcp/0.0.0.0:{PORT}")
+    probe = Probe(procs.start(network.hosts["r"], "probe", str(PROBE), "--connect", local,
+                              "--fleet", FLEET, "--max-s", str(LIFETIME_S), capture=True),
+                  procs.check_running)
     probe.wait_for(lambda e: e.kind == "ready", "probe ready", 30.0)
-    procs.formation(network.router, "supervisor", "supervisor", scenario, "--connect", local)
+    procs.formation(network.hosts["r"], "supervisor", "supervisor", scenario, "--connect", local)
     for robot, group in GROUPS.items():
-        procs.formation(network.groups[group], robot, "robot", scenario, "--id", robot,
-                        "--connect", f"tcp/{network.router_ip(group)}:{PORT}")
+        procs.formation(network.hosts[group], robot, "robot", scenario, "--id", robot,
+                        "--connect", f"tcp/{network.ip('r')}:{PORT}")
     return probe
 
 
-def _alive_in_status(network: _Network) -> dict[str, bool]:
+def _alive_in_status(network: Network) -> dict[str, bool]:
     """Which robots the supervisor counts alive (``formation command status``)."""
-    done = _run_bounded(
-        ["ip", "netns", "exec", network.router, sys.executable, "-m", "supervisor.cli",
+    done = subprocess.run(
+        ["ip", "netns", "exec", network.hosts["r"], sys.executable, "-m", "supervisor.cli",
          "command", "status", "--json", "--fleet", FLEET, "--connect",
-         f"tcp/127.0.0.1:{PORT}"])
+         f"tcp/127.0.0.1:{PORT}"], capture_output=True, text=True, timeout=30.0,
+        check=False, cwd=REPO)
     assert done.returncode == 0, done.stdout + done.stderr
     status = decode(FleetStatus, done.stdout[: done.stdout.rindex("}") + 1].encode())
     return {r.robot_id: r.alive for r in status.robots}
@@ -357,7 +105,7 @@ def _alive_in_status(network: _Network) -> dict[str, bool]:
 
 @dataclass(frozen=True)
 class _Cut:
-    """What the probe saw around the cut: indices into ``_Probe.events`` and wall times."""
+    """What the probe saw around the cut: indices into ``Probe.events`` and wall times."""
 
     cut_ns: int
     held: int
@@ -367,7 +115,7 @@ class _Cut:
     last_received_ns: int
 
 
-def _cut_until_holding(network: _Network, probe: _Probe, how: str, after: int) -> _Cut:
+def _cut_until_holding(network: Network, probe: Probe, how: CutHow, after: int) -> _Cut:
     """Cut A's link and check f1 holds as soon as its leader state is too old."""
     timeout_ns = round(LEADER_TIMEOUT_S * 1e9)
     network.cut("a", how)
@@ -385,7 +133,7 @@ def _cut_until_holding(network: _Network, probe: _Probe, how: str, after: int) -
     return _Cut(cut_ns, i_held, last_event.state, last_event.received_ns)
 
 
-def _check_the_leader_ran_on(probe: _Probe, last: RobotState, first: RobotState) -> None:
+def _check_the_leader_ran_on(probe: Probe, last: RobotState, first: RobotState) -> None:
     """Its seq continues (no restart), its sim time kept to the common clock (a robot far
     behind skips ahead, at most MAX_CATCH_UP_TICKS late) and its pose to its plan."""
     seqs = [s.seq for s in probe.states("leader")]
@@ -396,7 +144,7 @@ def _check_the_leader_ran_on(probe: _Probe, last: RobotState, first: RobotState)
     assert first.pose.x_m == pytest.approx(0.05 * first.sim_time_s, abs=2e-3)
 
 
-def _f2_holds_while_f1_held(probe: _Probe, start: int, stop: int) -> tuple[int, int]:
+def _f2_holds_while_f1_held(probe: Probe, start: int, stop: int) -> tuple[int, int]:
     """Check f1's own follower kept following it while f1 held; (holds, states) of f2.
 
     A loaded machine can stall f1 or the router past the timeout and make f2 hold a
@@ -419,7 +167,7 @@ def _f2_holds_while_f1_held(probe: _Probe, start: int, stop: int) -> tuple[int, 
     return len(holds), len(f2)
 
 
-def _converged(e: _Event) -> bool:
+def _converged(e: Event) -> bool:
     return (e.state is not None and e.state.robot_id == "f1" and e.state.mode == "tracking"
             and e.state.error is not None
             and abs(e.state.error.ex_m) + abs(e.state.error.ey_m) < 0.01)
@@ -428,12 +176,12 @@ def _converged(e: _Event) -> bool:
 @pytest.mark.parametrize("length", ["within-lease", "past-lease"])
 @pytest.mark.parametrize("how", ["link-down", "blackhole"])
 def test_a_cut_to_the_leaders_machine_holds_the_follower_and_the_fleet_recovers_by_itself(
-    how: str, length: str, network: _Network, tmp_path: Path,
+    how: CutHow, length: str, network: Network, tmp_path: Path,
     write_scenario: Callable[[str, str], Path],
 ) -> None:
     scenario = str(write_scenario(SCENARIO, FLEET))
-    procs = _Processes(tmp_path)
-    probe: _Probe | None = None
+    procs = Processes(tmp_path)
+    probe: Probe | None = None
     try:
         probe = _start_fleet(network, procs, scenario)
         leader = procs.running["leader"]
@@ -444,7 +192,7 @@ def test_a_cut_to_the_leaders_machine_holds_the_follower_and_the_fleet_recovers_
         i, _ = probe.wait_for(probe.state_of("leader"), "leader state", 5.0, after=i)
         cut = _cut_until_holding(network, probe, how, i)
 
-        gone: _Event | None = None
+        gone: Event | None = None
         if length == "past-lease":
             # The router declares A's robot gone after the lease; the robot runs on.
             i_gone, gone = probe.wait_for(_alive_event("leader", False),
@@ -458,7 +206,7 @@ def test_a_cut_to_the_leaders_machine_holds_the_follower_and_the_fleet_recovers_
                                         "a new leader state", 30.0, after=cut.held)
         i_resumed, resumed = probe.wait_for(probe.state_of("f1", "tracking"),
                                             "f1 tracking again", 30.0, after=cut.held)
-        back: _Event | None = None
+        back: Event | None = None
         if gone is not None:
             _, back = probe.wait_for(_alive_event("leader", True), "leader's token back",
                                      30.0, after=i_gone)
