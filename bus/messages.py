@@ -221,6 +221,9 @@ class RobotStatus(_Wire):
     rejected_messages: Annotated[int, Field(ge=0)] = 0
     age_s: Finite | None = None
     """Wall-clock age of the newest state the supervisor has from this robot."""
+    lost_states: Annotated[int, Field(ge=0)] = 0
+    """Real time: states of this robot the supervisor never received (gaps in ``seq``),
+    e.g. while its host was cut off or its router restarted."""
     host: Name | None = None
     """The scenario's host this robot runs on (None: a fleet of one host, or a status
     from before hosts)."""

@@ -262,6 +262,10 @@ class Scenario(_Strict):
     predict_leader: bool = True
     leader_timeout_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] | None = None
     on_failure: Literal["stop", "continue"] = "stop"
+    startup_timeout_s: Annotated[float, Field(gt=0.0, le=3600.0, allow_inf_nan=False)] = 60.0
+    """How long the supervisor waits for every robot of every host to be alive before it
+    starts the fleet (then it ends the run, or with ``on_failure = "continue"`` starts
+    without the missing ones), and a host without the supervisor waits to see it."""
     min_separation_m: Positive | None = None
     network: NetworkConfig = NetworkConfig()
     router: RouterConfig = RouterConfig()

@@ -124,6 +124,10 @@ class Network:
     def pids(self) -> list[int]:
         return _pids_in(self.created)
 
+    def pids_in(self, host: str) -> list[int]:
+        """The processes running in ``host``'s namespace."""
+        return _pids_in([self.hosts[host]])
+
     def delete(self) -> None:
         _delete_namespaces(self.created)
         self.created.clear()

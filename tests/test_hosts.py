@@ -154,3 +154,57 @@ def test_the_holder_of_a_token_behind_another_hosts_router_is_found_through_it()
             assert found == {canonical_zid(holder.zid())}
         finally:
             token.undeclare()
+
+
+STARTUP_TIMEOUT_S = 3.0
+"""The scenario's wait for every robot, short for the test: host b is never started."""
+
+
+@pytest.mark.parametrize("on_failure", ["stop", "continue"])
+def test_a_host_that_never_comes_up_is_named_and_the_run_ends_or_goes_on_without_it(
+    on_failure: str, tmp_path: Path,
+) -> None:
+    a, b = free_endpoint(), free_endpoint()
+    scenario = tmp_path / "hosts.toml"
+    scenario.write_text(f"""
+name = "hosts"
+duration_s = 1.0
+startup_timeout_s = {STARTUP_TIMEOUT_S}
+on_failure = "{on_failure}"
+[[hosts]]
+name = "a"
+listen = "{a}"
+[[hosts]]
+name = "b"
+listen = "{b}"
+connect = ["{a}"]
+[[robots]]
+id = "leader"
+[[robots]]
+id = "f1"
+leader = "leader"
+[[robots]]
+id = "f2"
+leader = "f1"
+host = "b"
+""", encoding="utf-8")
+    record = tmp_path / "run.mcap"
+    result = formation("run", str(scenario), "--host", "a", "--record", str(record),
+                       "--quiet", timeout_s=RUN_TIMEOUT_S)
+    out = result.stdout
+    assert "host 'b' did not come up: robot f2 not alive" in out, out
+    supervisor_log = (tmp_path / "run.supervisor.log").read_text()
+    assert "host 'b' did not come up: robot f2 not alive" in supervisor_log
+    if on_failure == "stop":
+        assert result.returncode == 1, out
+        assert "the run ends" in supervisor_log
+        assert "the run went on without them" not in out
+        return
+    assert result.returncode == 0, out
+    assert 'the run went on without them (on_failure = "continue")' in out
+    log = load_series(record)
+    assert sorted(log.robots) == ["f1", "leader"]
+    full = list(range(51))  # 1 s at 50 Hz, ticks 0 to 50
+    for rid in ("leader", "f1"):
+        assert sorted(set(log.robots[rid].seq.tolist())) == full, rid
+    assert log.robots["f1"].modes[-1] == "tracking"

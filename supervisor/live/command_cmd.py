@@ -193,7 +193,8 @@ def print_status(status: FleetStatus, out: TextIO) -> None:
 
     print(f"{'robot':<{width}}  {host_cell('host')}{'alive':<5}  {'mode':<8}  "
           f"{'leader':<{width}}  {'l* m':>6}  "
-          f"{'phi* deg':>8}  {'error mm':>8}  {'age s':>6}  {'rejected':>8}", file=out)
+          f"{'phi* deg':>8}  {'error mm':>8}  {'age s':>6}  {'lost':>6}  {'rejected':>8}",
+          file=out)
     for r, host in zip(status.robots, hosts, strict=True):
         ref = r.reference
         print(
@@ -202,7 +203,8 @@ def print_status(status: FleetStatus, out: TextIO) -> None:
             f"{'-' if ref is None else f'{ref.l_m:.3f}':>6}  "
             f"{'-' if ref is None else f'{math.degrees(ref.phi_rad):.1f}':>8}  "
             f"{'-' if r.position_error_m is None else f'{1000 * r.position_error_m:.2f}':>8}  "
-            f"{'-' if r.age_s is None else f'{r.age_s:.2f}':>6}  {r.rejected_messages:>8}",
+            f"{'-' if r.age_s is None else f'{r.age_s:.2f}':>6}  {r.lost_states:>6}  "
+            f"{r.rejected_messages:>8}",
             file=out,
         )
 

@@ -75,6 +75,8 @@ __all__ = [
     "START_DELAY_S",
     "Supervisor",
     "formation_commands",
+    "missing_by_host",
+    "missing_reason",
     "requested_change",
     "run_supervisor",
 ]
@@ -157,6 +159,8 @@ class _Knowledge:
     history: dict[str, list[FormationCommand]] = field(default_factory=dict)
     rejected: int = 0
     """Messages that reached the supervisor and did not validate."""
+    lost: dict[str, int] = field(default_factory=dict)
+    """Real time: per robot, the states it never received (gaps in ``seq``)."""
     answered: dict[int, set[str]] = field(default_factory=dict)
     """Lockstep: the robots that have published their state of each tick not yet done (a
     state sent again after a loss, or out of order, is counted once)."""
@@ -381,7 +385,11 @@ class Supervisor:
             return
         with self.known.changed:
             # (A lockstep state sent again after a loss is older than what came since.)
-            if not self.lockstep or state.seq >= self.known.last_seq.get(state.robot_id, -1):
+            last = self.known.last_seq.get(state.robot_id, -1)
+            if not self.lockstep and state.seq > last + 1:
+                self.known.lost[state.robot_id] = (
+                    self.known.lost.get(state.robot_id, 0) + state.seq - last - 1)
+            if not self.lockstep or state.seq >= last:
                 self.known.last_seq[state.robot_id] = state.seq
                 self.known.last_time_s[state.robot_id] = state.sim_time_s
                 self.known.latest[state.robot_id] = state
@@ -507,6 +515,7 @@ class Supervisor:
                     position_error_m=err,
                     rejected_messages=0 if st is None else st.rejected_messages,
                     age_s=None if st is None else (now - self.known.received_ns[rid]) / 1e9,
+                    lost_states=self.known.lost.get(rid, 0),
                     host=self.scenario.host_of(rid),
                 ))
             self._status_seq += 1
@@ -694,11 +703,13 @@ def run_supervisor(
     lockstep: bool = False,
     duration_s: float | None = None,
     wait_for_recorder: bool = False,
-    startup_timeout_s: float = 60.0,
+    startup_timeout_s: float | None = None,
     zenoh_config: Path | None = None,
 ) -> int:
-    """Wait for the fleet, start it, run it to the end; returns an exit code."""
+    """Wait for the fleet (``startup_timeout_s``, default the scenario's), start it, run it
+    to the end; returns an exit code."""
     shutdown = ShutdownFlag()
+    timeout_s = scenario.startup_timeout_s if startup_timeout_s is None else startup_timeout_s
     with ExitStack() as stack:
         session = stack.enter_context(open_session(
             client_config(connect, extra_config=zenoh_config), shutdown,
@@ -706,13 +717,46 @@ def run_supervisor(
         sup = stack.enter_context(Supervisor(
             scenario, session, fleet, shutdown, lockstep=lockstep, duration_s=duration_s,
             wait_for_recorder=wait_for_recorder))
-        missing = sup.wait_for_fleet(startup_timeout_s)
+        missing = sup.wait_for_fleet(timeout_s)
         if shutdown.requested:
             return 0
         if missing:
-            log.error("not alive after %.0f s: %s", startup_timeout_s, ", ".join(missing))
-            return 1
+            why = missing_reason(scenario, missing, lockstep=lockstep)
+            for line in missing_by_host(scenario, missing):
+                log.log(logging.ERROR if why else logging.WARNING, "%s", line)
+            if why is not None:
+                log.error("not alive after %g s: %s; %s", timeout_s, ", ".join(missing), why)
+                return 1
+            log.warning("not alive after %g s: %s; going on without them (on_failure = "
+                        "\"continue\")", timeout_s, ", ".join(missing))
         start = sup.begin()
         log.info("fleet %s started (%s), start instant %d", fleet,
                  "lockstep" if lockstep else "real time", start.start_ns)
         return sup.run_lockstep() if lockstep else sup.run_realtime()
+
+
+def missing_by_host(scenario: Scenario, missing: list[str]) -> list[str]:
+    """A line for each host some of whose robots are in ``missing`` (robot ids), naming
+    them; none for a fleet without ``[[hosts]]``."""
+    lines = []
+    for host in scenario.host_names():
+        here = [rid for rid in scenario.robots_on(host) if rid in missing]
+        if here:
+            lines.append(f"host {host!r} did not come up: robot"
+                         f"{'s' if len(here) > 1 else ''} {', '.join(here)} not alive")
+    return lines
+
+
+def missing_reason(scenario: Scenario, missing: list[str], *, lockstep: bool) -> str | None:
+    """Why the run cannot start with ``missing`` (robot ids, ``(recorder)``) not alive, or
+    None when it goes on without them: ``on_failure = "continue"``, a real-time run, the
+    recorder there and at least one robot alive."""
+    if scenario.on_failure != "continue":
+        return "the run ends (on_failure = \"continue\" would go on without them)"
+    if "(recorder)" in missing:
+        return "the run cannot go on without its recorder"
+    if lockstep:
+        return "a lockstep run cannot go on without every robot"
+    if len(missing) >= len(scenario.robots):
+        return "no robot is alive"
+    return None

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+import math
 import os
 import select
 import signal
@@ -51,6 +52,7 @@ from bus.session import (
 )
 from robots.errors import FormationError
 from robots.scenario import DEFAULT_MAX_ROBOTS, Scenario, load_scenario, tick_count
+from supervisor.live.coordinator import missing_by_host
 from supervisor.live.policy import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -125,9 +127,14 @@ class LaunchOptions:
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 """The router's endpoint of a fleet of one host unless ``--listen`` says otherwise."""
 
-SUPERVISOR_TIMEOUT_S = 60.0
-"""How long a launcher of a host without the supervisor waits to see it (the supervisor
-itself waits this long for every robot of every host)."""
+CUT_PAST_END_S = 60.0
+"""A host cut off from the supervisor's stops itself once it has been so this long past
+the run's duration (its real-time robots end by themselves at the duration)."""
+CUT_CHECK_S = 1.0
+"""How often a launcher whose supervisor is out of reach asks which routers answer."""
+CUT_QUERY_TIMEOUT_S = 0.5
+"""How long routers may take to answer that (each answers in about a millisecond; one
+out of reach never does, so this is the cost of each look while cut off)."""
 
 SUPERVISOR_GONE_S = 5.0
 """How long robots of a host without the supervisor may run on once it is gone (at the
@@ -463,6 +470,11 @@ def _check_listen(endpoint: str) -> None:
             ) from None
 
 
+ADMIN_ROUTERS = "@/*/router"
+"""Every reachable router's admin-space entry (``bus.session.router_config`` opens it to
+reading)."""
+
+
 class _Watch:
     """The launcher's own view of the fleet, from a zenoh client session: who is alive
     (liveliness) and, for the progress line, the supervisor's status, asked for once a
@@ -474,6 +486,7 @@ class _Watch:
 
     def __init__(self, session: zenoh.Session, fleet: str, *, progress: bool) -> None:
         self._alive: set[str] = set()
+        self._seen: set[str] = set()
         self._sim_time_s = 0.0
         self._errors_m: dict[str, float] = {}
         self._lock = threading.Lock()
@@ -496,6 +509,7 @@ class _Watch:
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(key)
+                self._seen.add(key)
             else:
                 self._alive.discard(key)
 
@@ -508,10 +522,24 @@ class _Watch:
         with self._lock:
             return key in self._alive
 
+    def was_seen(self, key: str) -> bool:
+        """Whether the token ``key`` has been up at any time since the watch began."""
+        with self._lock:
+            return key in self._seen
+
     def linked(self) -> bool:
         """Whether the launcher's own session has its router (without it zenoh reports
         every token gone: its own link's loss, not the children's)."""
         return has_router(self._session)
+
+    def routers_answering(self, timeout_s: float) -> int:
+        """How many routers (this host's among them) answer on their admin space within
+        ``timeout_s``: the hosts this launcher reaches."""
+        zids = set()
+        for reply in self._session.get(ADMIN_ROUTERS, timeout=timeout_s):
+            if reply.ok is not None:
+                zids.add(str(reply.ok.key_expr).split("/")[1])
+        return len(zids)
 
     def ask_status(self) -> None:
         """Ask the supervisor for its status without waiting: the answer comes in on a
@@ -835,6 +863,9 @@ class _Outcome:
 
     exit_code: int
     summarise: bool = True
+    never_up: tuple[str, ...] = ()
+    """Robots never seen alive (a host that did not come up): the summary does not count
+    them as followers that never had a usable leader state."""
 
 
 def _look_at_children(fleet: _Fleet, scenario: Scenario, out: TextIO) -> int | None:
@@ -950,10 +981,16 @@ def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
             print(f"all {len(run.scenario.robots)} robots alive after "
                   f"{time.monotonic() - t0:.2f} s", file=out)
         if (exit_code := _look_at_children(fleet, run.scenario, out)) is not None:
-            if exit_code != 0 and not all_alive:
-                for line in missing_hosts(run.scenario, watch.is_alive):
+            never_up: tuple[str, ...] = ()
+            if not all_alive and run.layout.runs_supervisor:
+                lines = missing_hosts(run.scenario, watch.was_seen)
+                for line in lines:
                     print(line, file=out)
-            return _Outcome(exit_code)
+                if lines and exit_code == EXIT_OK:
+                    print('the run went on without them (on_failure = "continue")', file=out)
+                never_up = tuple(r.id for r in run.scenario.robots if not watch.was_seen(
+                    alive_key(run.scenario.name, "robot", r.id)))
+            return _Outcome(exit_code, never_up=never_up)
         if remote is not None and (ended := remote.ended(fleet, out)) is not None:
             return ended
         _look_at_liveliness(fleet, watch, run.scenario.name, out)
@@ -963,27 +1000,30 @@ def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
 def missing_hosts(scenario: Scenario, is_alive: Callable[[str], bool]) -> list[str]:
     """A line for each host some of whose robots are not alive (``is_alive`` of a
     liveliness key), naming them; none for a fleet without ``[[hosts]]``."""
-    lines = []
-    for host in scenario.host_names():
-        missing = [rid for rid in scenario.robots_on(host)
-                   if not is_alive(alive_key(scenario.name, "robot", rid))]
-        if missing:
-            lines.append(f"host {host!r} did not come up: robot"
-                         f"{'s' if len(missing) > 1 else ''} {', '.join(missing)} not alive")
-    return lines
+    return missing_by_host(scenario, [
+        r.id for r in scenario.robots if not is_alive(alive_key(scenario.name, "robot", r.id))])
 
 
 class _RemoteSupervisor:
     """The end of the run as a launcher of a host without the supervisor sees it: its own
     robots are all done (or, with none, the supervisor came and went), or the supervisor
-    never came within ``SUPERVISOR_TIMEOUT_S``, or it went and robots of this host still
-    run ``SUPERVISOR_GONE_S`` later (it failed, or the run was stopped)."""
+    never came within the startup timeout, or it went and robots of this host still run
+    ``SUPERVISOR_GONE_S`` later (it failed, or the run was stopped). The startup timeout
+    is the scenario's ``startup_timeout_s``, the supervisor's own wait for every robot.
+
+    A supervisor gone while fewer routers answer than the scenario has hosts is cut off
+    from this host, not gone: the host's robots go on as their leaders allow, and the
+    launcher waits for the link (asking again every ``CUT_CHECK_S``), says when the
+    supervisor answers again, and stops the host only if it is still cut off
+    ``CUT_PAST_END_S`` after the run's duration."""
 
     def __init__(self, watch: _Watch, run: _Run, t0: float) -> None:
         self._watch, self._run, self._t0 = watch, run, t0
         self._key = alive_key(run.scenario.name, "supervisor", "supervisor")
         self._seen = False
         self._gone_since: float | None = None
+        self._cut_since: float | None = None
+        self._checked_at = -math.inf
 
     def ended(self, fleet: _Fleet, out: TextIO) -> _Outcome | None:
         now = time.monotonic()
@@ -992,25 +1032,60 @@ class _RemoteSupervisor:
         running = [c.name for c in fleet.by_role("robot") if c.process.poll() is None]
         if fleet.by_role("robot") and not running:
             return _Outcome(EXIT_OK)
+        where = f"host {self._run.layout.supervisor_host!r}"
+        if alive and self._cut_since is not None:
+            print(f"{self._here()} rejoined: the supervisor on {where} answers again, "
+                  f"{now - self._cut_since:.1f} s after this host found itself cut off",
+                  file=out)
+            self._cut_since = None
         # Without a router of its own, the launcher sees every token gone: no word.
         gone = self._seen and not alive and self._watch.linked()
         if not gone:
             self._gone_since = None
         elif not running:  # a host with no robots: the run is over
             return _Outcome(EXIT_OK)
+        elif self._cut_off(now, out):
+            self._gone_since = None
+            if now - self._t0 > self._run.duration_s + CUT_PAST_END_S:
+                print(f"{self._here()} still cut off from {where} "
+                      f"{CUT_PAST_END_S:g} s past the run's duration; stopping this "
+                      "host", file=out)
+                return _Outcome(EXIT_FAILED)
+            return None
         elif self._gone_since is None:
             self._gone_since = now
-        where = f"host {self._run.layout.supervisor_host!r}"
         if self._gone_since is not None and now - self._gone_since > SUPERVISOR_GONE_S:
             print(f"the supervisor on {where} is gone and {', '.join(running)} still "
                   f"run{'s' if len(running) == 1 else ''} {SUPERVISOR_GONE_S:g} s later; "
                   "stopping this host", file=out)
             return _Outcome(EXIT_FAILED)
-        if not self._seen and now - self._t0 > SUPERVISOR_TIMEOUT_S:
-            print(f"no supervisor from {where} after {SUPERVISOR_TIMEOUT_S:g} s; "
-                  "stopping this host", file=out)
+        timeout_s = self._run.scenario.startup_timeout_s
+        if not self._seen and now - self._t0 > timeout_s:
+            print(f"no supervisor from {where} after {timeout_s:g} s; stopping this host",
+                  file=out)
             return _Outcome(EXIT_FAILED)
         return None
+
+    def _here(self) -> str:
+        return f"host {self._run.layout.routers[0].host!r}"
+
+    def _cut_off(self, now: float, out: TextIO) -> bool:
+        """Whether this host is cut off from some other host (fewer routers answer than
+        the scenario has hosts), asked at most every ``CUT_CHECK_S``."""
+        if now - self._checked_at < CUT_CHECK_S:
+            return self._cut_since is not None
+        self._checked_at = now
+        hosts = len(self._run.scenario.hosts)
+        answering = self._watch.routers_answering(CUT_QUERY_TIMEOUT_S)
+        if answering >= hosts:
+            return False
+        if self._cut_since is None:
+            self._cut_since = now
+            print(f"{self._here()} is cut off: the supervisor on host "
+                  f"{self._run.layout.supervisor_host!r} is out of reach, and {answering} of "
+                  f"{hosts} hosts' routers answer; its robots go on as their leaders allow "
+                  "until the link returns", file=out)
+        return True
 
 
 def _run_children(fleet: _Fleet, run: _Run, opts: LaunchOptions, shutdown: ShutdownFlag
@@ -1075,7 +1150,8 @@ def run_fleet(opts: LaunchOptions) -> int:
     if (away := _away_summary(fleet)) is not None:
         print(away, file=opts.out)
     try:
-        starved = _print_summary(run.recording_path, run.scenario, run.duration_s, opts.out)
+        starved = _print_summary(run.recording_path, run.scenario, run.duration_s, opts.out,
+                                 never_up=outcome.never_up)
     except Exception as exc:  # whatever went wrong, the summary must not hide the path
         print(f"no summary: {type(exc).__name__}: {exc}", file=opts.out)
         print(f"recording: {run.recording_path}", file=opts.out)
@@ -1085,10 +1161,11 @@ def run_fleet(opts: LaunchOptions) -> int:
     return exit_code
 
 
-def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: TextIO
-                   ) -> list[str]:
+def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: TextIO,
+                   never_up: tuple[str, ...] = ()) -> list[str]:
     """Print the run's summary; returns the followers that never had a usable leader
-    state (a run where one did not fails)."""
+    state (a run where one did not fails), except those in ``never_up`` (robots that never
+    came up, named already)."""
     from bus.recording import LogReader
     from supervisor.offline.analysis import analyze_series, starved_followers
     from supervisor.offline.latency import sequence_gaps
@@ -1119,7 +1196,7 @@ def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: Tex
         print(f"the recorder kept {counts.invalid + counts.over_cap} messages on its raw "
               f"channel: {counts.invalid} invalid or off the fleet's keys, {counts.over_cap} "
               "valid past its channel cap (formation info shows them)", file=out)
-    starved = starved_followers(log, scenario)
+    starved = [f for f in starved_followers(log, scenario) if f not in never_up]
     print_warnings(report.model_copy(update={"starved": starved}), out)
     print(f"recording: {record}", file=out)
     return starved
