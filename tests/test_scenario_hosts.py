@@ -4,7 +4,8 @@ layout of routers and clients, and the host column of ``formation command status
 from __future__ import annotations
 
 import io
-from typing import Any
+from pathlib import Path
+from typing import Any, cast
 
 import pytest
 
@@ -12,7 +13,17 @@ from bus.messages import FleetStatus, RobotStatus, decode
 from robots.errors import ScenarioError
 from robots.scenario import Scenario, parse_scenario
 from supervisor.live.command_cmd import print_status
-from supervisor.live.launcher import LaunchError, host_layout, local_endpoint, missing_hosts
+from supervisor.live.coordinator import missing_by_host, missing_reason
+from supervisor.live.launcher import (
+    LaunchError,
+    _Child,
+    _Fleet,
+    _RemoteSupervisor,
+    _Run,
+    host_layout,
+    local_endpoint,
+    missing_hosts,
+)
 
 A = {"name": "a", "listen": "tcp/0.0.0.0:7447"}
 B = {"name": "b", "listen": "tcp/0.0.0.0:7448", "connect": ["tcp/127.0.0.1:7447"]}
@@ -169,3 +180,99 @@ def test_a_host_whose_robots_are_not_alive_is_named_with_them() -> None:
     assert missing_hosts(scenario, alive.__contains__) == [
         "host 'b' did not come up: robots f1, f3 not alive"]
     assert missing_hosts(parse_scenario({"robots": CHAIN[:1]}), alive.__contains__) == []
+
+
+def test_a_missing_robot_ends_the_run_unless_continue_lets_a_real_time_run_go_on() -> None:
+    stop, go_on = _scenario(), _scenario(on_failure="continue")
+    assert missing_by_host(stop, ["f1"]) == ["host 'b' did not come up: robot f1 not alive"]
+    assert "the run ends" in str(missing_reason(stop, ["f1"], lockstep=False))
+    assert missing_reason(go_on, ["f1"], lockstep=False) is None
+    assert "lockstep" in str(missing_reason(go_on, ["f1"], lockstep=True))
+    assert "recorder" in str(missing_reason(go_on, ["f1", "(recorder)"], lockstep=False))
+    assert "no robot" in str(missing_reason(go_on, ["leader", "f1", "f2"], lockstep=False))
+
+
+def test_the_startup_timeout_is_a_scenario_key_of_positive_seconds() -> None:
+    assert _scenario().startup_timeout_s == 60.0
+    assert _scenario(startup_timeout_s=2.5).startup_timeout_s == 2.5
+    assert "startup_timeout_s" in _problem({"startup_timeout_s": 0})
+
+
+class _FakeWatch:
+    """What ``_RemoteSupervisor`` asks of the launcher's view: set by the test."""
+
+    def __init__(self) -> None:
+        self.supervisor = True
+        self.routers = 2
+
+    def is_alive(self, key: str) -> bool:
+        return self.supervisor and key.endswith("/supervisor/supervisor")
+
+    def linked(self) -> bool:
+        return True
+
+    def routers_answering(self, timeout_s: float) -> int:
+        return self.routers
+
+
+class _Running:
+    pid = 1
+    returncode = None
+
+    def poll(self) -> int | None:
+        return None
+
+    def wait(self, timeout: float | None = None) -> int:
+        raise AssertionError("not waited for")
+
+    def send_signal(self, sig: int) -> None:
+        raise AssertionError("not signalled")
+
+    def kill(self) -> None:
+        raise AssertionError("not killed")
+
+
+def _host_b(tmp_path: Path) -> tuple[_FakeWatch, _RemoteSupervisor, _Fleet]:
+    """Host b's view of a run of ``_scenario()`` (10 s) whose robot f1 still runs."""
+    scenario = _scenario(duration_s=10.0)
+    run = _Run(scenario, 10.0, tmp_path / "run.mcap", {}, host_layout(scenario, "b", None))
+    watch = _FakeWatch()
+    fleet = _Fleet(tmp_path / "run.mcap")
+    log = io.BytesIO()
+    fleet.children.append(_Child("f1", "robot", _Running(), tmp_path / "f1.log", log, []))
+    return watch, _RemoteSupervisor(cast(Any, watch), run, 0.0), fleet
+
+
+def test_a_supervisor_gone_while_every_host_answers_stops_the_host_5_s_later(
+    tmp_path: Path,
+) -> None:
+    watch, remote, fleet = _host_b(tmp_path)
+    out = io.StringIO()
+    assert remote.ended(fleet, out, 1.0) is None
+    watch.supervisor = False
+    assert remote.ended(fleet, out, 2.0) is None
+    watch.routers = 1  # the supervisor's host stops its router after the supervisor
+    assert remote.ended(fleet, out, 6.5) is None
+    ended = remote.ended(fleet, out, 7.5)
+    assert ended is not None and ended.exit_code == 1
+    assert "cut off" not in out.getvalue()
+    assert "the supervisor on host 'a' is gone and f1 still runs 5 s later" in out.getvalue()
+
+
+def test_a_host_cut_off_waits_for_the_link_and_says_when_it_rejoins(tmp_path: Path) -> None:
+    watch, remote, fleet = _host_b(tmp_path)
+    out = io.StringIO()
+    assert remote.ended(fleet, out, 1.0) is None
+    watch.supervisor, watch.routers = False, 1
+    for now in (2.0, 8.0, 30.0):  # well past SUPERVISOR_GONE_S
+        assert remote.ended(fleet, out, now) is None
+    assert "host 'b' is cut off" in out.getvalue()
+    assert "1 of 2 hosts' routers answer" in out.getvalue()
+    watch.supervisor, watch.routers = True, 2
+    assert remote.ended(fleet, out, 31.0) is None
+    assert "host 'b' rejoined" in out.getvalue()
+    watch.supervisor, watch.routers = False, 1
+    assert remote.ended(fleet, out, 40.0) is None  # cut off again
+    ended = remote.ended(fleet, out, 10.0 + 60.0 + 1.0)
+    assert ended is not None and ended.exit_code == 1
+    assert "still cut off from host 'a' 60 s past the run's duration" in out.getvalue()

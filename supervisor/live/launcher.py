@@ -991,7 +991,8 @@ def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
                 never_up = tuple(r.id for r in run.scenario.robots if not watch.was_seen(
                     alive_key(run.scenario.name, "robot", r.id)))
             return _Outcome(exit_code, never_up=never_up)
-        if remote is not None and (ended := remote.ended(fleet, out)) is not None:
+        if remote is not None and (ended := remote.ended(fleet, out, time.monotonic())
+                                   ) is not None:
             return ended
         _look_at_liveliness(fleet, watch, run.scenario.name, out)
         progress.update(watch)
@@ -1011,11 +1012,13 @@ class _RemoteSupervisor:
     ``SUPERVISOR_GONE_S`` later (it failed, or the run was stopped). The startup timeout
     is the scenario's ``startup_timeout_s``, the supervisor's own wait for every robot.
 
-    A supervisor gone while fewer routers answer than the scenario has hosts is cut off
-    from this host, not gone: the host's robots go on as their leaders allow, and the
+    A supervisor that goes while fewer routers answer than the scenario has hosts is cut
+    off from this host, not gone: the host's robots go on as their leaders allow, and the
     launcher waits for the link (asking again every ``CUT_CHECK_S``), says when the
     supervisor answers again, and stops the host only if it is still cut off
-    ``CUT_PAST_END_S`` after the run's duration."""
+    ``CUT_PAST_END_S`` after the run's duration. One that went while every router
+    answered is gone for good, even once its host's router stops too (at the end of a run
+    the supervisor's host stops its router last)."""
 
     def __init__(self, watch: _Watch, run: _Run, t0: float) -> None:
         self._watch, self._run, self._t0 = watch, run, t0
@@ -1025,8 +1028,8 @@ class _RemoteSupervisor:
         self._cut_since: float | None = None
         self._checked_at = -math.inf
 
-    def ended(self, fleet: _Fleet, out: TextIO) -> _Outcome | None:
-        now = time.monotonic()
+    def ended(self, fleet: _Fleet, out: TextIO, now: float) -> _Outcome | None:
+        """How this host's run ended, at monotonic time ``now``; None while it goes on."""
         alive = self._watch.is_alive(self._key)
         self._seen = self._seen or alive
         running = [c.name for c in fleet.by_role("robot") if c.process.poll() is None]
@@ -1044,8 +1047,7 @@ class _RemoteSupervisor:
             self._gone_since = None
         elif not running:  # a host with no robots: the run is over
             return _Outcome(EXIT_OK)
-        elif self._cut_off(now, out):
-            self._gone_since = None
+        elif self._gone_since is None and self._cut_off(now, out):
             if now - self._t0 > self._run.duration_s + CUT_PAST_END_S:
                 print(f"{self._here()} still cut off from {where} "
                       f"{CUT_PAST_END_S:g} s past the run's duration; stopping this "
