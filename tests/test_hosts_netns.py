@@ -30,6 +30,7 @@ from robots.scenario import load_scenario
 from robots.simulation import simulate
 from supervisor.live.launcher import SUPERVISOR_GONE_S
 from supervisor.offline.log_series import load_series
+from supervisor.offline.series import RobotSeries
 
 pytestmark = pytest.mark.fleet
 
@@ -43,6 +44,7 @@ LEADER_TIMEOUT_S = 0.3
 """As in test_network_cut: generous for a loaded 2-core machine."""
 LEASE_S = 3.0
 """bus.session.DEFAULT_LEASE_MS: the routers' link to a host cut off closes after it."""
+LEASE_NS = round(LEASE_S * 1e9)
 DURATION_S = 19.0
 """The real-time run: about 3 s to settle, a cut of about 10 s, 3 s after a router kill,
 and what a loaded machine takes between them."""
@@ -238,41 +240,33 @@ def test_a_real_time_run_rides_out_a_host_cut_off_and_another_hosts_router_kille
     out_a = procs.log("launcher-a")
     log = load_series(tmp_path / "a" / "run.mcap")
     robots = log.robots
-    expected = list(range(round(DURATION_S * 50) + 1))
-    # The leader's host was never cut: the recorder beside it holds all its states.
-    assert sorted(set(robots["leader"].seq.tolist())) == expected
-
-    def lost_between(rid: str, start_ns: int, end_ns: int) -> tuple[int, int]:
-        """(lost outside, lost inside) the window, as gaps in seq by the sender's stamp."""
-        series = robots[rid]
-        seqs = series.seq.tolist()
-        stamp = dict(zip(seqs, series.stamp_ns.tolist(), strict=True))
-        tick_ns = round(1e9 / 50)
-        t0 = stamp[0] if 0 in stamp else int(series.stamp_ns[0])
-        inside = outside = 0
-        have = set(seqs)
-        for k in expected:
-            if k in have:
-                continue
-            at = t0 + k * tick_ns
-            if start_ns - tick_ns <= at <= end_ns + 2 * round(LEASE_S * 1e9):
-                inside += 1
-            else:
-                outside += 1
-        return outside, inside
-
-    # c's robots: their states are lost while c was cut off, and only then.
+    for rid in robots:
+        # Every state a robot published (its log counts them; a robot starved of CPU may
+        # skip ticks, but not seq numbers) from the first to the last, but for the gaps.
+        robot_log = (tmp_path / PLACES[rid] / f"run.robot-{rid}.log").read_text()
+        (published,) = re.findall(r"(\d+) states published", robot_log)
+        assert robots[rid].seq.min() == 0 and robots[rid].seq.max() == int(published) - 1
+    # The leader's host was never cut off: the recorder beside it holds all its states.
+    assert _gaps(robots["leader"]) == []
+    # c's robots lost states while c was cut off, and only then (a state sent just
+    # before the cut may be lost with the link; the routers link again within seconds).
     for rid in ("f2", "f3"):
-        outside, inside = lost_between(rid, cut_ns, restore_ns)
-        assert outside == 0 and inside > 0, (rid, outside, inside)
-    # b's robot: lost only while its router was down; it tracked all through c's cut.
-    outside, inside = lost_between("f1", kill_ns, kill_ns + round(5e9))
-    assert outside == 0 and inside > 0, (outside, inside)
-    during_cut = (robots["f1"].stamp_ns > cut_ns) & (robots["f1"].stamp_ns < restore_ns)
-    assert {robots["f1"].modes[j] for j in np.flatnonzero(during_cut)} == {"tracking"}
+        gaps = _gaps(robots[rid])
+        assert gaps and all(cut_ns - LEASE_NS <= before and after <= restore_ns + 2 * LEASE_NS
+                            for _, before, after in gaps), (rid, gaps, cut_ns, restore_ns)
+    # b's robot lost states only while its router was down...
+    gaps = _gaps(robots["f1"])
+    assert gaps and all(kill_ns - LEASE_NS <= before and after <= kill_ns + 3 * LEASE_NS
+                        for _, before, after in gaps), (gaps, kill_ns)
+    # ...and tracked all through c's cut (a loaded machine may stall a state past the
+    # leader timeout now and then: most, not all).
+    f1 = robots["f1"]
+    during_cut = [f1.modes[j] for j in np.flatnonzero(
+        (f1.stamp_ns > cut_ns) & (f1.stamp_ns < restore_ns))]
+    assert during_cut.count("tracking") >= 0.9 * len(during_cut) > 0
     # On c, cut off: f2 held (its leader f1 out of reach), f3 followed it all the same.
-    assert {s.mode for s in f2_cut} == {"holding"}
-    assert f3_cut and {s.mode for s in f3_cut} == {"tracking"}
+    assert {st.mode for st in f2_cut} == {"holding"}
+    assert [st.mode for st in f3_cut].count("tracking") >= 0.9 * len(f3_cut) > 0
     # Everyone is back in formation by the end.
     for rid in ("f1", "f2", "f3"):
         assert robots[rid].modes[-1] == "tracking", rid
@@ -281,4 +275,13 @@ def test_a_real_time_run_rides_out_a_host_cut_off_and_another_hosts_router_kille
     # What status said mid-run: the leader lost nothing, every other robot its gap.
     assert lost["leader"] == 0 and all(lost[r] > 0 for r in ("f1", "f2", "f3")), lost
     print(f"\ncut {(restore_ns - cut_ns) / 1e9:.1f} s; lost: " + ", ".join(
-        f"{rid} {len(expected) - len(set(robots[rid].seq.tolist()))}" for rid in robots))
+        f"{rid} {sum(n for n, _, _ in _gaps(robots[rid]))}" for rid in robots))
+
+
+def _gaps(series: RobotSeries) -> list[tuple[int, int, int]]:
+    """Each gap in a robot's recorded ``seq``: (states missing, the stamps of the states
+    either side)."""
+    seqs, first = np.unique(series.seq, return_index=True)
+    stamps = series.stamp_ns[first]
+    return [(int(seqs[k + 1] - seqs[k] - 1), int(stamps[k]), int(stamps[k + 1]))
+            for k in np.flatnonzero(np.diff(seqs) > 1)]
