@@ -45,9 +45,10 @@ LEADER_TIMEOUT_S = 0.3
 LEASE_S = 3.0
 """bus.session.DEFAULT_LEASE_MS: the routers' link to a host cut off closes after it."""
 LEASE_NS = round(LEASE_S * 1e9)
-DURATION_S = 19.0
-"""The real-time run: about 3 s to settle, a cut of about 10 s, 3 s after a router kill,
-and what a loaded machine takes between them."""
+DURATION_S = 21.0
+"""The real-time run: about 3 s to settle, a cut of about 9 s, 2 s for the router restart,
+the status asked after it while the run still goes (a few seconds on a loaded machine),
+and 4 s or more to close the gap the restart opened."""
 RUN_END_S = 90.0
 """Bound on a launcher's end after its run's duration (startup of 3 launchers, 3 routers
 and 4 robots takes about 10 s on a loaded 2-core machine; stopping, a few)."""
@@ -60,6 +61,8 @@ def network() -> Iterator[Network]:
 
 
 def _scenario(path: Path, net: Network, duration_s: float) -> Path:
+    """The three hosts' fleet file at ``path``: every router on port ``PORT`` of its
+    namespace, b's and c's linked to a's address; the router restarted on failure."""
     robots = {
         "leader": 'trajectory = { kind = "circle", speed_mps = 0.05, radius_m = 0.6 }',
         "f1": 'leader = "leader"\ninitial_error = { ex_m = 0.04, ey_m = -0.03, etheta_deg = 8.0 }',
@@ -133,8 +136,7 @@ def _router_pid(net: Network, host: str) -> int:
             argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"supervisor.cli" in argv and argv[argv.index(b"supervisor.cli") + 1:][:1] == [
-                b"router"]:
+        if argv[3:5] == [b"supervisor.cli", b"router"]:  # python -u -m supervisor.cli router
             return pid
     raise AssertionError(f"no router process in host {host}'s namespace")
 
@@ -188,6 +190,10 @@ def test_a_real_time_run_rides_out_a_host_cut_off_and_another_hosts_router_kille
         probe = Probe(procs.start(network.hosts["c"], "probe", str(PROBE), "--connect",
                                   f"tcp/127.0.0.1:{PORT}", "--fleet", FLEET, "--max-s",
                                   str(LIFETIME_S), capture=True), procs.check_running)
+        # Bounds: startup of three launchers takes about 10 s here under load; holding
+        # comes within the leader timeout (0.3 s) and a few ticks; the routers' link
+        # closes a lease after the cut and links again within a second of the restore
+        # (they retry at least once a second); a router restarts in a second or two.
         i, _ = probe.wait_for(lambda e: (e.state is not None and e.state.robot_id == "f3"
                                          and e.state.sim_time_s >= 2.0), "f3 at 2 s", 60.0)
 
@@ -271,7 +277,8 @@ def test_a_real_time_run_rides_out_a_host_cut_off_and_another_hosts_router_kille
     for rid in ("f1", "f2", "f3"):
         assert robots[rid].modes[-1] == "tracking", rid
         assert float(np.hypot(*robots[rid].true_error[-1, :2])) < 0.01, rid
-    assert re.search(r"[1-9][\d,]* lost \(gaps in seq\)", out_a), out_a
+    lost_in_all = sum(n for rid in robots for n, _, _ in _gaps(robots[rid]))
+    assert f"{lost_in_all:,} lost (gaps in seq)" in out_a, out_a
     # What status said mid-run: the leader lost nothing, every other robot its gap.
     assert lost["leader"] == 0 and all(lost[r] > 0 for r in ("f1", "f2", "f3")), lost
     print(f"\ncut {(restore_ns - cut_ns) / 1e9:.1f} s; lost: " + ", ".join(
