@@ -552,8 +552,11 @@ def _leader_twists(scenario: Scenario, follower: RobotConfig) -> list[tuple[floa
 
 
 _KEY_PART = r"""(?:[A-Za-z0-9_-]++|"(?:[^"\\\n]|\\.)*+"|'[^'\n]*+')"""
-_DEEP_KEY = re.compile(rf"{_KEY_PART}(?:[ \t]*+\.[ \t]*+{_KEY_PART}){{{MAX_NESTING},}}")
-"""A dotted key of more than ``MAX_NESTING`` parts (possessive, so it never backtracks)."""
+_DEEP_KEY = re.compile(
+    rf"(?<![A-Za-z0-9_-]){_KEY_PART}(?:[ \t]*+\.[ \t]*+{_KEY_PART}){{{MAX_NESTING},}}")
+"""A dotted key of more than ``MAX_NESTING`` parts (possessive, so it never backtracks;
+starting only where a bare key can, so a long run of key characters, a 100 kB string
+value, is one try, not one per character: that took 22 s)."""
 
 
 def _read_text(path: Path, source: str) -> str:

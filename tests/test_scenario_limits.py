@@ -96,6 +96,18 @@ def test_a_dotted_key_100000_levels_deep_is_refused_at_once(
     assert time.monotonic() - started < 1.0  # tomllib would take minutes and gigabytes
 
 
+@pytest.mark.parametrize("value", ['"{}"', "'{}'"], ids=["basic string", "literal string"])
+def test_a_long_string_value_is_read_at_once(write_scenario: WriteScenario, value: str) -> None:
+    """The nesting check starts a try only where a key can start: one per character of
+    a 500 kB run of key characters took minutes (22 s at 100 kB), linear it takes 10 ms,
+    and 1 s is room enough for a loaded machine."""
+    path = write_scenario(f"on_failure = {value.format('x' * 500_000)}\n", "long")
+    started = time.monotonic()
+    with pytest.raises(ScenarioError, match="on_failure"):
+        load_scenario(path)
+    assert time.monotonic() - started < 1.0
+
+
 def test_a_key_at_the_nesting_limit_is_parsed_as_usual(write_scenario: WriteScenario) -> None:
     spaced = " . ".join(['"a"'] * MAX_NESTING)
     path = write_scenario(f"{spaced} = 1\n", "limit")
