@@ -40,6 +40,7 @@ __all__ = [
     "MAX_HOSTS",
     "MAX_NESTING",
     "MAX_SCENARIO_BYTES",
+    "RECORD_MODES",
     "CircleTrajectory",
     "CommandConfig",
     "FigureEightTrajectory",
@@ -48,6 +49,7 @@ __all__ = [
     "LineTrajectory",
     "NetworkConfig",
     "PoseConfig",
+    "RecordMode",
     "RobotConfig",
     "RobotDefaults",
     "RouterConfig",
@@ -73,6 +75,11 @@ MAX_COMMANDS = 10_000
 """Most scheduled commands a scenario may hold (one every 0.36 s for an hour)."""
 MAX_HOSTS = 1000
 """Most ``[[hosts]]`` a scenario may name."""
+RecordMode = Literal["one", "per-host"]
+"""How a run is recorded: ``one`` recorder beside the supervisor records everything;
+``per-host``, a recorder beside every host's router records that host's own traffic to a
+file of its own (``bus.recording.per_host`` says which messages are whose)."""
+RECORD_MODES: tuple[RecordMode, ...] = ("one", "per-host")
 MAX_NESTING = 64
 """Deepest a scenario's keys and values may nest (a dotted key's parts, tables, arrays):
 a scenario needs 4; ``tomllib`` takes time and memory quadratic in a dotted key's
@@ -273,6 +280,9 @@ class Scenario(_Strict):
     ``formation run --listen`` says."""
     supervisor_host: RobotId | None = None
     """The host whose launcher runs the supervisor and the recorder; default the first."""
+    record: RecordMode = "one"
+    """``one`` recorder beside the supervisor, or a recorder ``per-host`` (needs
+    ``[[hosts]]``)."""
     robots: Annotated[list[RobotConfig], Field(min_length=1)] = Field(
         default_factory=_paper_robots
     )
@@ -328,6 +338,9 @@ class Scenario(_Strict):
 
         if self.supervisor_host is not None:
             known("supervisor_host", self.supervisor_host)
+        if self.record == "per-host" and not names:
+            raise ValueError("record: 'per-host' needs [[hosts]] (a recorder beside each "
+                             "host's router); the file has none")
         for i, r in enumerate(self.robots):
             if r.host is not None:
                 known(f"robots[{i}].host", r.host)
@@ -360,6 +373,13 @@ class Scenario(_Strict):
         if not self.hosts:
             return None
         return self.supervisor_host or self.hosts[0].name
+
+    def recorder_hosts(self) -> list[str | None]:
+        """The hosts that run a recorder: every host with ``record = "per-host"``, else
+        the supervisor's alone (None for a file without ``[[hosts]]``)."""
+        if self.record == "per-host":
+            return list(self.host_names())
+        return [self.effective_supervisor_host()]
 
     def robot_by_id(self, robot_id: str) -> RobotConfig:
         for r in self.robots:

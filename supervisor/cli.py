@@ -55,6 +55,11 @@ class _BadInputError(FormationError, ValueError):
         super().__init__(f"{flag}: {problem}")
 
 
+def _one_or_set(logs: list[Path]) -> Path | list[Path]:
+    """One recording as a path (its commands unchanged), several as the list of them."""
+    return logs[0] if len(logs) == 1 else logs
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from supervisor.offline.simulate_cmd import run_simulate
 
@@ -64,7 +69,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from supervisor.offline.analyze_cmd import run_analyze
 
-    return run_analyze(args.log, json_out=args.json, plots_dir=args.plots,
+    return run_analyze(_one_or_set(args.log), json_out=args.json, plots_dir=args.plots,
                        against_ideal=args.against_ideal)
 
 
@@ -77,7 +82,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from supervisor.offline.replay_cmd import run_replay
 
-    return run_replay(args.log, rate=args.rate, loop=args.loop, topics=args.topics or [],
+    return run_replay(_one_or_set(args.log), rate=args.rate, loop=args.loop,
+                      topics=args.topics or [],
                       start_offset_s=args.start_offset_s, fleet=args.fleet,
                       connect=args.connect, zenoh_config=args.zenoh_config,
                       into_live=args.into_live, foxglove=args.foxglove,
@@ -87,7 +93,21 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def _cmd_info(args: argparse.Namespace) -> int:
     from supervisor.offline.info_cmd import run_info
 
-    return run_info(args.log, as_json=args.json, full_scan=args.scan)
+    return run_info(_one_or_set(args.log), as_json=args.json, full_scan=args.scan)
+
+
+def _cmd_merge(args: argparse.Namespace) -> int:
+    from supervisor.offline.merge_cmd import run_merge
+
+    if len(args.files) < 2:
+        raise _BadInputError("formation merge", "expected the recordings to merge, then "
+                                                "OUT.mcap")
+    *inputs, out = args.files
+    try:
+        _new_file(str(out))
+    except argparse.ArgumentTypeError as exc:
+        raise _BadInputError("OUT.mcap", str(exc)) from None
+    return run_merge(inputs, out, force=args.force)
 
 
 def _cmd_repair(args: argparse.Namespace) -> int:
@@ -148,10 +168,23 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
+    from bus.recording.per_host import OwnTraffic
     from bus.recording.recorder import run_recorder
+    from robots.scenario import load_scenario
 
-    return run_recorder(args.out, fleet=args.fleet or "paper", connect=args.connect,
-                        zenoh_config=args.zenoh_config)
+    if args.host is not None and args.scenario is None:
+        raise _BadInputError("--host", "needs --scenario FILE (which robots run where)")
+    scenario = None if args.scenario is None else load_scenario(args.scenario)
+    fleet = args.fleet or (scenario.name if scenario is not None else "paper")
+    traffic = None
+    if args.host is not None and scenario is not None:
+        try:
+            traffic = OwnTraffic.of(scenario, args.host, fleet)
+        except ValueError as exc:
+            raise _BadInputError("--host", str(exc).removeprefix(f"--host {args.host!r}: ")
+                                 ) from None
+    return run_recorder(args.out, fleet=fleet, connect=args.connect,
+                        zenoh_config=args.zenoh_config, scenario=scenario, traffic=traffic)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -289,7 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("analyze", help="formation error figures of a recording")
-    p.add_argument("log", type=Path, help="MCAP recording")
+    p.add_argument("log", type=Path, nargs="+", metavar="LOG.mcap",
+                   help="MCAP recording (several: one run's files, read as one)")
     p.add_argument("--json", type=_json_out, metavar="PATH",
                    help="also write the report as JSON here, in an existing folder; '-' = "
                         "stdout, and then the tables go to stderr")
@@ -301,7 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_analyze)
 
     p = sub.add_parser("info", help="what a recording holds and whether it is whole")
-    p.add_argument("log", type=Path, help="MCAP recording")
+    p.add_argument("log", type=Path, nargs="+", metavar="LOG.mcap",
+                   help="MCAP recording (several: one run's files, described as one)")
     p.add_argument("--json", action="store_true", help="print the report as JSON (for scripts)")
     p.add_argument("--scan", action="store_true",
                    help="read every chunk even when the file has a summary")
@@ -313,6 +348,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", type=_new_file, metavar="OUT.mcap",
                    help="repaired recording to write, in an existing folder")
     p.set_defaults(func=_cmd_repair)
+
+    p = sub.add_parser("merge", help="merge one run's recordings (a recorder per host) into "
+                                     "one file, by log time")
+    p.add_argument("files", type=Path, nargs="+", metavar="FILE",
+                   help="the recordings to merge, then OUT.mcap (in an existing folder)")
+    p.add_argument("--force", action="store_true", help="replace OUT.mcap if it exists")
+    p.set_defaults(func=_cmd_merge)
 
     p = sub.add_parser("export", help="a copy of a recording with Foxglove 3D messages added")
     p.add_argument("log", type=Path, help="MCAP recording")
@@ -408,7 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_command)
 
     p = sub.add_parser("replay", help="republish a recording on zenoh, at any speed")
-    p.add_argument("log", type=Path, help="MCAP recording")
+    p.add_argument("log", type=Path, nargs="+", metavar="LOG.mcap",
+                   help="MCAP recording (several: one run's files, merged by log time)")
     p.add_argument("--rate", type=_any_float, default=1.0,
                    help="speed factor: 2 = twice as fast, 0 = as fast as possible")
     p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
@@ -447,7 +490,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("record", help="record a fleet's traffic to MCAP")
     p.add_argument("out", type=Path, metavar="OUT.mcap",
                    help="recording to write (a missing folder is created)")
-    p.add_argument("--fleet", help="fleet name (default: paper)")
+    p.add_argument("--fleet", help="fleet name (default: the scenario's name, else paper)")
+    p.add_argument("--scenario", type=Path, metavar="FILE",
+                   help="the run's scenario, stored in the file's metadata at once")
+    p.add_argument("--host", metavar="NAME",
+                   help="record only this host's own traffic (its robots' states; on the "
+                        "supervisor's host everything else): record = \"per-host\"")
     network(p)
     p.set_defaults(func=_cmd_record)
     return parser
@@ -504,7 +552,7 @@ def _run(args: argparse.Namespace) -> int:
     return code
 
 
-_FILE_VERBS = frozenset({"simulate", "analyze", "info", "repair", "export"})
+_FILE_VERBS = frozenset({"simulate", "analyze", "info", "repair", "export", "merge"})
 """Verbs that only read and write files: SIGTERM interrupts them as SIGINT does."""
 
 

@@ -18,7 +18,7 @@ from supervisor.cli import EXIT_BAD_INPUT, build_parser, main
 SUBCOMMANDS = [
     ["simulate"], ["analyze"], ["info"], ["repair"], ["export"], ["run"], ["router"],
     ["robot"], ["supervisor"], ["command"], ["command", "set"], ["command", "shape"],
-    ["command", "status"], ["replay"], ["record"], ["view"],
+    ["command", "status"], ["replay"], ["record"], ["view"], ["merge"],
 ]
 
 BAD_ARGUMENTS: dict[str, list[str]] = {
@@ -52,6 +52,9 @@ BAD_ARGUMENTS: dict[str, list[str]] = {
     "command status: --connect garbage": ["command", "status", "--connect", "garbage"],
     "replay: --connect an unknown protocol": ["replay", "{log}", "--connect", "ftp/h:1"],
     "record: --connect a bad host": ["record", "{dir}/x.mcap", "--connect", "tcp/a b:7447"],
+    "record: --host without --scenario": ["record", "{dir}/x.mcap", "--host", "a"],
+    "merge: output in a missing folder": ["merge", "{log}", "/nonexistent/out.mcap"],
+    "merge: no output": ["merge", "{log}"],
     "view: --foxglove garbage": ["view", "--foxglove", "garbage"],
     "run: --foxglove with no port": ["run", "--foxglove", "127.0.0.1"],
     "replay: --foxglove a bad port": ["replay", "{log}", "--foxglove", "127.0.0.1:99999"],

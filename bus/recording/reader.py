@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, McapRecord, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Footer, McapRecord, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from pydantic import BaseModel
@@ -85,7 +85,8 @@ class LogReader:
     Iterate ``messages()`` once; afterwards ``truncated`` tells whether the file ended
     before its footer (a crashed writer), ``problem`` what stopped the read (or, with
     ``skip_damage``, the first damage), and ``schemas``, ``channels`` and ``metadata``
-    hold what was seen. Messages come in file order, which for formation logs is receipt
+    hold what was seen (``attachments`` too, with ``keep_attachments``). Messages come in
+    file order, which for formation logs is receipt
     (log-time) order.
 
     Chunks are inflated within the bound of ``bus.recording.chunks``. By default the read
@@ -97,11 +98,14 @@ class LogReader:
     the file's summary when it has a readable one.
     """
 
-    def __init__(self, path: str | Path, *, skip_damage: bool = False) -> None:
+    def __init__(self, path: str | Path, *, skip_damage: bool = False,
+                 keep_attachments: bool = False) -> None:
         self.path = Path(path)
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, dict[str, str]] = {}
+        self.attachments: list[Attachment] = []
+        self._keep_attachments = keep_attachments
         self.truncated = False
         self.problem: str | None = None
         self.skip_damage = skip_damage
@@ -189,6 +193,8 @@ class LogReader:
                 self._raw_channels.discard(record.id)
         elif isinstance(record, Metadata):
             self.metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Attachment) and self._keep_attachments:
+            self.attachments.append(record)
         return None
 
     def _channels_from_summary(self) -> None:

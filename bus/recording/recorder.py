@@ -39,11 +39,14 @@ import zenoh
 
 from bus.keys import alive_key, fleet_pattern, parse_key, settle_key
 from bus.messages import MessageError, ScenarioMessage, decode
+from bus.recording.clock import CLOCK_METADATA, clock_metadata
 from bus.recording.full_disk import FullDiskFile
 from bus.recording.heap import pin_malloc_thresholds, release_free_memory
+from bus.recording.per_host import RECORDER_NAME, OwnTraffic, recorder_name
 from bus.recording.reader import message_type_for_topic
 from bus.recording.writer import LogWriter, RecorderCounts
 from bus.session import ShutdownFlag, client_config, open_session, settle
+from robots.scenario import Scenario
 
 __all__ = [
     "EXIT_WRITE_FAILED",
@@ -128,6 +131,13 @@ class MessageSorter:
         self._robots: frozenset[str] = frozenset()
         self._scenario_stored = False
 
+    def store_scenario(self, fleet: str, scenario: Scenario) -> None:
+        """Put the run's scenario into the file's metadata now (a host's recorder, which
+        never sees the scenario message: that is the supervisor's host's)."""
+        self._writer.add_scenario(fleet, scenario)
+        self._scenario_stored = True
+        self._robots = frozenset(r.id for r in scenario.robots)
+
     def write(self, topic: str, data: bytes, received_ns: int) -> None:
         """Write ``data`` received on ``topic`` at ``received_ns`` (ns since the epoch)."""
         model = message_type_for_topic(topic)
@@ -171,12 +181,16 @@ class Recorder:
     end of its ``with`` block or a write error (``failed``), whichever comes first.
 
     ``open_output(path)``, if given, opens the file to write (tests use it to inject a
-    full disk); the recorder closes what it returns.
+    full disk); the recorder closes what it returns. With ``traffic`` it records one
+    host's own traffic only (``bus.recording.per_host``), and with ``scenario`` it
+    stores the run's scenario in the file as it opens it. The file's ``formation.clock``
+    metadata notes its host and clocks (``bus.recording.clock``).
     """
 
     def __init__(
         self, path: Path, fleet: str, session: zenoh.Session, *, flush_interval_s: float = 0.5,
-        name: str = "recorder", open_output: Callable[[Path], IO[bytes]] | None = None,
+        name: str = RECORDER_NAME, open_output: Callable[[Path], IO[bytes]] | None = None,
+        traffic: OwnTraffic | None = None, scenario: Scenario | None = None,
     ) -> None:
         self.path = path
         self.fleet = fleet
@@ -191,6 +205,9 @@ class Recorder:
         self._count_lock = threading.Lock()
         self._session = session
         self._stopped = False
+        self._keeps = None if traffic is None else traffic.keeper()
+        subscriptions = ([fleet_pattern(fleet)] if traffic is None
+                         else traffic.subscriptions())
         # Closed in reverse on stop: the token and the subscriber are undeclared, the
         # writer thread drains the queue and ends, the file is finished.
         with ExitStack() as resources:
@@ -198,13 +215,17 @@ class Recorder:
                 self._writer = LogWriter(resources.enter_context(open_output(path)))
             else:
                 self._writer = LogWriter(path)
+            self._writer.add_metadata(CLOCK_METADATA, clock_metadata(
+                None if traffic is None else traffic.host))
             self._sorter = MessageSorter(self._writer, self.stats)
+            if scenario is not None:
+                self._sorter.store_scenario(fleet, scenario)
             resources.callback(self._finish_file)
             self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
             self._thread.start()
             resources.callback(self._end_drain)
-            resources.enter_context(session.declare_subscriber(fleet_pattern(fleet),
-                                                               self._on_sample))
+            for key_expr in subscriptions:
+                resources.enter_context(session.declare_subscriber(key_expr, self._on_sample))
             resources.enter_context(
                 session.liveliness().declare_token(alive_key(fleet, "recorder", name)))
             self._resources = resources.pop_all()
@@ -220,6 +241,8 @@ class Recorder:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         received_ns = time.time_ns()
+        if self._keeps is not None and not self._keeps(str(sample.key_expr)):
+            return  # another host's recorder keeps it
         data = sample.payload.to_bytes()
         with self._count_lock:
             self.stats.received += 1
@@ -327,18 +350,27 @@ def _test_output() -> Callable[[Path], IO[bytes]] | None:
 
 def run_recorder(
     path: Path, *, fleet: str, connect: str, flush_interval_s: float = 0.5,
-    zenoh_config: Path | None = None,
+    zenoh_config: Path | None = None, scenario: Scenario | None = None,
+    traffic: OwnTraffic | None = None,
 ) -> int:
     """Record until SIGINT/SIGTERM or a write error, then finish the file; returns an exit
-    code (``EXIT_WRITE_FAILED`` after a write error)."""
+    code (``EXIT_WRITE_FAILED`` after a write error). With ``traffic`` it records one
+    host's own traffic only, as ``recorder-<host>``; ``scenario`` goes into the file's
+    metadata at once."""
+    host = None if traffic is None else traffic.host
     shutdown = ShutdownFlag()
     pin_malloc_thresholds()  # its memory flat in a long run (bus.recording.heap)
     path.parent.mkdir(parents=True, exist_ok=True)
     config = client_config(connect, extra_config=zenoh_config)
     with (open_session(config, shutdown) as session,
           Recorder(path, fleet, session, flush_interval_s=flush_interval_s,
-                   open_output=_test_output()) as recorder):
-        log.info("recording formation/%s/** to %s", fleet, path)
+                   open_output=_test_output(), name=recorder_name(host), traffic=traffic,
+                   scenario=scenario) as recorder):
+        if traffic is None:
+            log.info("recording formation/%s/** to %s", fleet, path)
+        else:
+            log.info("recording host %s's own traffic of fleet %s to %s (subscribed to %s)",
+                     host, fleet, path, ", ".join(traffic.subscriptions()) or "nothing")
         while not shutdown.wait(0.1):
             if recorder.failed.is_set():
                 break

@@ -25,7 +25,16 @@ from pathlib import Path
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Footer, McapRecord, Message, Metadata, Schema
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    Footer,
+    McapRecord,
+    Message,
+    Metadata,
+    Schema,
+)
 from mcap.stream_reader import MAGIC_SIZE
 
 from bus.recording.chunks import chunk_records
@@ -73,6 +82,8 @@ def _parse(opcode: int, body: bytes, decode_chunks: bool = True) -> list[McapRec
         return [Message.read(stream, len(body))]
     if opcode == Opcode.METADATA:
         return [Metadata.read(stream)]
+    if opcode == Opcode.ATTACHMENT:
+        return [Attachment.read(stream)]
     if opcode == Opcode.FOOTER:
         return [Footer.read(stream)]
     return []

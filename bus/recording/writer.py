@@ -229,6 +229,10 @@ class LogWriter:
             SCENARIO_METADATA, {"fleet": fleet, "scenario": scenario.model_dump_json()}
         )
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Store a metadata record (``bus.recording.clock``'s, say)."""
+        self._writer.add_metadata(name, dict(data))
+
     def add_recorder_counts(self, counts: RecorderCounts) -> None:
         """Store the recorder's counts as a metadata record (indexed in the summary)."""
         self._writer.add_metadata(RECORDER_METADATA, counts.as_metadata())

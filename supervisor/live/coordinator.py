@@ -56,6 +56,7 @@ from bus.messages import (
     TickMessage,
     decode,
 )
+from bus.recording.per_host import recorder_names
 from bus.session import DEFAULT_LEASE_MS, ShutdownFlag, client_config, has_router, open_session
 from robots.fleet import build_fleet
 from robots.reference import ReferenceChange, ReferenceSchedule
@@ -535,13 +536,20 @@ class Supervisor:
     def _missing(self) -> list[str]:
         robots = self.known.alive.get("robot", set())
         missing = [r for r in self.robot_ids if r not in robots]
-        if self.wait_for_recorder and not self.known.alive.get("recorder"):
-            missing.append("(recorder)")
+        if self.wait_for_recorder:
+            # One recorder of any name, or with a recorder per host, each host's own.
+            recorders = self.known.alive.get("recorder", set())
+            if self.scenario.record == "per-host":
+                missing += [f"({name})" for name in recorder_names(self.scenario)
+                            if name not in recorders]
+            elif not recorders:
+                missing.append("(recorder)")
         return missing
 
     def wait_for_fleet(self, timeout_s: float) -> list[str]:
-        """Wait until every robot (and the recorder, if asked) is alive; returns who is
-        still missing when ``timeout_s`` runs out or shutdown is requested."""
+        """Wait until every robot (and the recorder, or each host's, if asked) is alive;
+        returns who is still missing when ``timeout_s`` runs out or shutdown is
+        requested."""
         deadline = time.monotonic() + timeout_s
         with self.known.changed:
             while (missing := self._missing()) and time.monotonic() < deadline:

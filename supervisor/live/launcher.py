@@ -39,6 +39,7 @@ from bus.foxglove_server import app_link, check_address, parse_address, ws_url
 from bus.keys import alive_key, alive_pattern, status_key
 from bus.messages import FleetStatus, MessageError, decode
 from bus.recording import default_log_path
+from bus.recording.per_host import host_recording_path, recorder_name, recorder_names
 from bus.session import (
     SessionError,
     ShutdownBeforeOpenError,
@@ -245,6 +246,8 @@ class _ChildPlan:
     name: str
     process_name: str
     args: list[str]
+    output: Path | None = None
+    """The file a recorder writes."""
 
 
 CMDLINE_ROOM = 8192
@@ -409,6 +412,8 @@ class _Child:
     log_path: Path
     log_file: IO[bytes]
     argv: list[str]
+    output: Path | None = None
+    """The file a recorder writes."""
     reported: bool = False
     restarts: int = 0
     seen_alive: bool = False
@@ -609,7 +614,7 @@ class _Fleet:
         if zenoh_config is not None:
             argv += ["--zenoh-config", str(zenoh_config)]
         child = _Child(plan.name, plan.role, self._process(plan.role, argv, log_file),
-                       log_path, log_file, argv)
+                       log_path, log_file, argv, plan.output)
         self.children.append(child)
         return child
 
@@ -666,7 +671,7 @@ class _Fleet:
         True if it ended meanwhile."""
         def size() -> int:
             try:
-                return self.recording_path.stat().st_size
+                return (recorder.output or self.recording_path).stat().st_size
             except OSError:
                 return -1
 
@@ -708,8 +713,9 @@ def _report_death(child: _Child, out: TextIO) -> None:
 def _child_plans(opts: LaunchOptions, scenario: Scenario, recording_path: Path,
                  layout: HostLayout | None = None) -> list[_ChildPlan]:
     """Every child of this launcher, in the order they start: its routers, the recorder
-    and supervisor (on their host), then its robots; ``layout`` defaults to the one
-    ``opts`` ask for."""
+    (on the supervisor's host; with ``record = "per-host"`` one beside each of its
+    routers, writing ``<recording>.<host>.mcap``) and the supervisor (on its host), then
+    its robots; ``layout`` defaults to the one ``opts`` ask for."""
     if layout is None:
         layout = host_layout(scenario, opts.host, opts.listen)
     scen = [str(opts.scenario_path)] if opts.scenario_path is not None else []
@@ -719,6 +725,7 @@ def _child_plans(opts: LaunchOptions, scenario: Scenario, recording_path: Path,
         links = [arg for c in router.connect for arg in ("--connect", c)]
         plans.append(_ChildPlan("router", router.host or "router", name,
                                 ["router", "--listen", router.listen, *links]))
+    sup: list[str] = []
     if layout.supervisor_endpoint is not None:
         connect = ["--connect", layout.supervisor_endpoint]
         sup = ["supervisor", *scen, *connect, "--wait-for-recorder"]
@@ -726,11 +733,24 @@ def _child_plans(opts: LaunchOptions, scenario: Scenario, recording_path: Path,
             sup.append("--lockstep")
         if opts.duration_s is not None:
             sup += ["--duration-s", repr(opts.duration_s)]
-        plans += [
-            _ChildPlan("recorder", "recorder", "recorder",
-                       ["record", str(recording_path), "--fleet", scenario.name, *connect]),
-            _ChildPlan("supervisor", "supervisor", "supervisor", sup),
-        ]
+        if scenario.record == "one":
+            name = recorder_name(None)
+            plans.append(_ChildPlan(
+                "recorder", name, name,
+                ["record", str(recording_path), "--fleet", scenario.name, *connect],
+                recording_path))
+    if scenario.record == "per-host":  # beside every router of this launcher
+        for router in layout.routers:
+            assert router.host is not None  # per-host needs [[hosts]]
+            name = recorder_name(router.host)
+            out = host_recording_path(recording_path, router.host)
+            plans.append(_ChildPlan(
+                "recorder", name, name,
+                ["record", str(out), "--fleet", scenario.name, "--scenario",
+                 str(opts.scenario_path), "--host", router.host, "--connect", router.local],
+                out))
+    if layout.supervisor_endpoint is not None:
+        plans.append(_ChildPlan("supervisor", "supervisor", "supervisor", sup))
     for r in scenario.robots:
         if (endpoint := layout.robot_endpoints.get(r.id)) is not None:
             plans.append(_ChildPlan("robot", r.id, f"robot-{r.id}",
@@ -795,9 +815,13 @@ def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
           f"{'lockstep' if opts.lockstep else 'real time'}, {run.duration_s:g} s, "
           f"router{'s' if len(layout.routers) > 1 else ''} {routers}; logs beside "
           f"{run.recording_path}", file=opts.out)
+    if run.scenario.record == "per-host":
+        files = ", ".join(f"{c.name} {c.output}" for c in fleet.by_role("recorder"))
+        print(f"recording per host: {files}", file=opts.out)
     if not layout.runs_supervisor:
-        print(f"the supervisor and recorder run on host {layout.supervisor_host!r}",
-              file=opts.out)
+        print(f"the supervisor{'' if run.scenario.record == 'per-host' else ' and recorder'} "
+              f"run{'s' if run.scenario.record == 'per-host' else ''} on host "
+              f"{layout.supervisor_host!r}", file=opts.out)
     if run.secure_configs:
         print(f"secure: the router admits only this run's processes; operator commands need "
               f"--zenoh-config {run.secure_configs['operator']}", file=opts.out)
@@ -938,7 +962,8 @@ def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
     """Look at the fleet every ``POLL_S`` until the policy or a signal ends the run (on a
     host without the supervisor: until its robots are done, or the supervisor is gone)."""
     out = progress.out
-    expected = len(run.scenario.robots) + 2  # robots, recorder, supervisor
+    # robots, recorders, supervisor
+    expected = len(run.scenario.robots) + len(recorder_names(run.scenario)) + 1
     all_alive = False
     remote = _RemoteSupervisor(watch, run, t0) if not run.layout.runs_supervisor else None
     while True:
@@ -1059,49 +1084,68 @@ def run_fleet(opts: LaunchOptions) -> int:
     finally:
         if run.secure_folder is not None:  # the run's credentials die with it
             run.secure_folder.remove()
+    recorders = fleet.by_role("recorder")
+    files = [c.output or run.recording_path for c in recorders]
     if not run.layout.runs_supervisor:
         if outcome.exit_code == EXIT_OK:
-            print(f"host {opts.host!r}: its robots are done; the run's recording is on host "
+            where = (f"its recording: {', '.join(map(str, files))}; the run's summary" if files
+                     else "the run's recording")
+            print(f"host {opts.host!r}: its robots are done; {where} is on host "
                   f"{run.layout.supervisor_host!r}", file=opts.out)
-        return outcome.exit_code
+        return max(outcome.exit_code, _recorder_deaths(recorders, opts.out))
     if not outcome.summarise:
         return outcome.exit_code
-    exit_code = outcome.exit_code
-    for c in fleet.by_role("recorder"):
-        if c.process.returncode not in (0, None):
-            if not c.reported:
-                _report_death(c, opts.out)
-            exit_code = max(exit_code, EXIT_FAILED)
+    exit_code = max(outcome.exit_code, _recorder_deaths(recorders, opts.out))
     if (away := _away_summary(fleet)) is not None:
         print(away, file=opts.out)
+    if run.scenario.record == "per-host" and opts.host is not None:
+        print(f"the summary is of host {opts.host!r}'s own recording only: the other hosts' "
+              "files are on their machines (formation merge them with this one)",
+              file=opts.out)
+    record: Path | list[Path] = files[0] if len(files) == 1 else files
     try:
-        starved = _print_summary(run.recording_path, run.scenario, run.duration_s, opts.out)
+        starved = _print_summary(record, run.scenario, run.duration_s, opts.out)
     except Exception as exc:  # whatever went wrong, the summary must not hide the path
         print(f"no summary: {type(exc).__name__}: {exc}", file=opts.out)
-        print(f"recording: {run.recording_path}", file=opts.out)
+        print(f"recording: {', '.join(map(str, files))}", file=opts.out)
         return max(exit_code, EXIT_FAILED)
     if starved and exit_code == 0:
         exit_code = EXIT_FAILED
     return exit_code
 
 
-def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: TextIO
-                   ) -> list[str]:
-    """Print the run's summary; returns the followers that never had a usable leader
-    state (a run where one did not fails)."""
+def _recorder_deaths(recorders: list[_Child], out: TextIO) -> int:
+    """Name every recorder that did not end well; the exit code that makes the run."""
+    exit_code = EXIT_OK
+    for c in recorders:
+        if c.process.returncode not in (0, None):
+            if not c.reported:
+                _report_death(c, out)
+            exit_code = EXIT_FAILED
+    return exit_code
+
+
+def _print_summary(record: Path | list[Path], scenario: Scenario, duration_s: float,
+                   out: TextIO) -> list[str]:
+    """Print the run's summary (of its recording, or of the hosts' recordings read as
+    one); returns the followers that never had a usable leader state (a run where one did
+    not fails)."""
     from bus.recording import LogReader
+    from bus.recording.merge import LogSet
     from supervisor.offline.analysis import analyze_series, starved_followers
     from supervisor.offline.latency import sequence_gaps
     from supervisor.offline.log_series import load_series
     from supervisor.offline.report import print_follower_table, print_warnings
 
+    names = str(record) if isinstance(record, Path) else ", ".join(map(str, record))
+    label = "recording" if isinstance(record, Path) else "recordings"
     try:
         log = load_series(record)
     except (FormationError, OSError) as exc:
         print(f"no usable recording: {exc}", file=out)
-        print(f"recording: {record}", file=out)
+        print(f"{label}: {names}", file=out)
         return []
-    report = analyze_series(record, log)
+    report = analyze_series(names, log)
     print_follower_table(report.followers, out)
     expected = tick_count(duration_s, scenario.control_rate_hz) + 1
     gaps = 0
@@ -1111,17 +1155,20 @@ def _print_summary(record: Path, scenario: Scenario, duration_s: float, out: Tex
         received[rid] = len(set(series.seq.tolist()))
     cut = " (file cut short: " + str(log.problem) + ")" if log.truncated else ""
     print(summary_line(log.message_count, gaps, received, expected) + cut, file=out)
-    counts = LogReader(record).recorder_counts()
+    counts = (LogReader(record) if isinstance(record, Path) else LogSet(record)
+              ).recorder_counts()
     if counts is not None and counts.dropped:
-        print(f"the recorder dropped {counts.dropped} of the {counts.received} messages it "
-              f"received (its queue was full)", file=out)
+        who = ("the recorder", "it", "its queue was") if isinstance(record, Path) else (
+            "the recorders", "they", "their queues were")
+        print(f"{who[0]} dropped {counts.dropped} of the {counts.received} messages {who[1]} "
+              f"received ({who[2]} full)", file=out)
     if counts is not None and (counts.invalid or counts.over_cap):
         print(f"the recorder kept {counts.invalid + counts.over_cap} messages on its raw "
               f"channel: {counts.invalid} invalid or off the fleet's keys, {counts.over_cap} "
               "valid past its channel cap (formation info shows them)", file=out)
     starved = starved_followers(log, scenario)
     print_warnings(report.model_copy(update={"starved": starved}), out)
-    print(f"recording: {record}", file=out)
+    print(f"{label}: {names}", file=out)
     return starved
 
 

@@ -1,12 +1,14 @@
 """``formation analyze``: formation error figures (and the paper's plots) of a recording.
 
 The tables go to stdout, unless the JSON report does (``--json -``): then stdout holds
-that one document and every line for a person goes to stderr.
+that one document and every line for a person goes to stderr. Several recordings of one
+run (a recorder per host) are analysed as one, their messages merged by log time.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from bus.recording.integrity import read_outcome
@@ -19,17 +21,22 @@ __all__ = ["run_analyze"]
 
 
 def run_analyze(
-    log_path: Path, *, json_out: Path | None = None, plots_dir: Path | None = None,
-    against_ideal: bool = False,
+    log_path: Path | Sequence[Path], *, json_out: Path | None = None,
+    plots_dir: Path | None = None, against_ideal: bool = False,
 ) -> int:
+    """Analyse the recording ``log_path`` (or the recordings of one run, as one)."""
     json_to_stdout = json_out is not None and str(json_out) == "-"
     out = sys.stderr if json_to_stdout else sys.stdout
-    with Progress(f"reading {log_path}", unit=" msgs") as bar:
+    name_of = str(log_path) if isinstance(log_path, Path) else " + ".join(map(str, log_path))
+    with Progress(f"reading {name_of}", unit=" msgs") as bar:
         log = load_series(log_path, progress=lambda n: bar.update(n, n))
-    report = analyze_series(log_path, log, ideal=against_ideal)
-    if log.truncated:
+    report = analyze_series(name_of, log, ideal=against_ideal)
+    if log.truncated and isinstance(log_path, Path):
         _, why = read_outcome(log_path, truncated=True, problem=log.problem)
         print(f"warning: {log_path} was cut short ({why}); "
+              f"analysing the {log.message_count:,} complete messages", file=sys.stderr)
+    elif log.truncated:  # the problem names the file cut short
+        print(f"warning: a recording was cut short ({log.problem}); "
               f"analysing the {log.message_count:,} complete messages", file=sys.stderr)
     if log.invalid_messages:
         raw = (f" ({log.raw_messages:,} of them kept raw by the recorder: bytes that were no "
@@ -37,7 +44,7 @@ def run_analyze(
         print(f"warning: {log.invalid_messages:,} messages did not decode and were skipped"
               f"{raw}", file=sys.stderr)
     name = report.scenario_name or "unknown scenario"
-    print(f"{log_path}: {name}, {report.messages:,} messages, {len(log.robots)} robots",
+    print(f"{name_of}: {name}, {report.messages:,} messages, {len(log.robots)} robots",
           file=out)
     print_follower_table(report.followers, out)
     print_network_tables(report.topics, report.followers, out, network=report.network)

@@ -9,13 +9,18 @@ scan).
 Anything else (no summary, a file cut short, a check that fails) is read front to back
 with ``bus.recording.LogReader``, which keeps every complete chunk; the report then says
 how the read ended. ``full_scan=True`` reads front to back even when a summary is there.
+
+Several recordings of one run (a recorder per host) are described as one
+(``log_set_info``): each file as above, then their channels, counts and times combined,
+with each file's host and clock (its ``formation.clock`` record).
 """
 
 from __future__ import annotations
 
 import io
 import sys
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Literal
@@ -42,6 +47,8 @@ from bus.recording import (
     is_raw_channel,
     trusted_summary,
 )
+from bus.recording.clock import CLOCK_METADATA
+from bus.recording.merge import MergeError
 from robots.errors import FormationError
 from robots.scenario import Scenario
 from supervisor.offline.progress import ScanProgress
@@ -49,9 +56,12 @@ from supervisor.offline.progress import ScanProgress
 __all__ = [
     "WALL_CLOCK_MIN_NS",
     "ChannelInfo",
+    "FileClock",
     "LogInfo",
+    "LogSetInfo",
     "RobotInfo",
     "log_info",
+    "log_set_info",
     "run_info",
 ]
 
@@ -142,6 +152,54 @@ class LogInfo(BaseModel):
     """Anything odd found on the way (a scenario that does not validate, ...)."""
 
 
+class FileClock(BaseModel):
+    """One file of a set: its host and clock as its ``formation.clock`` record notes them
+    (empty strings for a file without one), and what it holds."""
+
+    model_config = ConfigDict(frozen=True)
+
+    path: str
+    host: str
+    hostname: str
+    clock_synchronised: str
+    """``yes``, ``no`` or ``unknown``, as the kernel said when the recorder started."""
+    clock_max_error_us: str
+    wall_ns_at_start: str
+    monotonic_ns_at_start: str
+
+
+class LogSetInfo(BaseModel):
+    """What ``formation info`` reports about the recordings of one run (a recorder per
+    host), described as one: ``files`` as each alone; the rest combined (channels of the
+    same topic, schema and encoding counted as one, times spanning every file, the
+    recorders' counts summed)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    paths: list[str]
+    size_bytes: int
+    status: LogStatus
+    """The worst of the files' (``corrupt`` over ``truncated`` over ``complete``)."""
+    message_count: int
+    invalid_message_count: int
+    clock: Literal["wall", "simulated"] | None
+    start_ns: int | None
+    end_ns: int | None
+    duration_s: float | None
+    start_utc: str | None
+    end_utc: str | None
+    channels: list[ChannelInfo]
+    """Combined: ``id`` is the channel's rank in topic order."""
+    recorder: RecorderCounts | None
+    scenario_name: str | None
+    scenario_source: ScenarioSource | None
+    fleet: str | None
+    robots: list[RobotInfo]
+    clocks: list[FileClock]
+    files: list[LogInfo]
+    notes: list[str]
+
+
 @dataclass
 class _Contents:
     """What was read, before it is described: channels by id and their message counts."""
@@ -169,6 +227,11 @@ def log_info(path: Path, *, full_scan: bool = False, progress: bool = False) -> 
 
     ``progress`` shows a progress line on stderr during a long front-to-back read.
     """
+    return _info_and_metadata(path, full_scan=full_scan, progress=progress)[0]
+
+
+def _info_and_metadata(path: Path, *, full_scan: bool, progress: bool
+                       ) -> tuple[LogInfo, dict[str, dict[str, str]]]:
     header = check_log_start(path)
     size = path.stat().st_size
     contents = None if full_scan else _from_summary(path, size, header)
@@ -178,7 +241,7 @@ def log_info(path: Path, *, full_scan: bool = False, progress: bool = False) -> 
             scanned.notes.append("a chunk does not match its CRC although the summary is "
                                  "whole: the file was read front to back")
         contents = scanned
-    return _describe(path, size, contents)
+    return _describe(path, size, contents), contents.metadata
 
 
 def _from_summary(path: Path, size: int, header: Header | None) -> _Contents | None:
@@ -351,6 +414,88 @@ def _describe(path: Path, size: int, contents: _Contents) -> LogInfo:
     )
 
 
+def _file_clock(path: Path, metadata: dict[str, dict[str, str]]) -> FileClock:
+    clock = metadata.get(CLOCK_METADATA, {})
+    return FileClock(path=str(path), **{f: clock.get(f, "") for f in FileClock.model_fields
+                                       if f != "path"})
+
+
+def _combined_channels(files: list[LogInfo], duration_s: float | None) -> list[ChannelInfo]:
+    counts: dict[tuple[str, str, str, bool, bool], tuple[ChannelInfo, int]] = {}
+    for info in files:
+        for c in info.channels:
+            key = (c.topic, c.schema_name, c.message_encoding, c.invalid, c.raw)
+            first, n = counts.get(key, (c, 0))
+            counts[key] = (first, n + c.message_count)
+    return [first.model_copy(update={
+                "id": rank, "message_count": n,
+                "rate_msg_per_s": n / duration_s if duration_s else None})
+            for rank, (_, (first, n)) in enumerate(sorted(counts.items()), start=1)]
+
+
+def _summed(counts: list[RecorderCounts]) -> RecorderCounts | None:
+    if not counts:
+        return None
+    return RecorderCounts(**{f.name: sum(getattr(c, f.name) for c in counts)
+                             for f in fields(RecorderCounts)})
+
+
+def log_set_info(paths: Sequence[Path], *, full_scan: bool = False,
+                 progress: bool = False) -> LogSetInfo:
+    """Describe the recordings of one run at ``paths`` as one; raises ``LogError`` naming
+    one that is not a recording, and ``MergeError`` for the same file twice."""
+    seen: dict[Path, Path] = {}
+    for path in paths:
+        check_log_start(path)
+        real = path.resolve()
+        if real in seen:
+            raise MergeError(f"{path}: the same file as {seen[real]}; give each recording "
+                             "once")
+        seen[real] = path
+    read = [_info_and_metadata(p, full_scan=full_scan, progress=progress) for p in paths]
+    files = [info for info, _ in read]
+    starts = [f.start_ns for f in files if f.start_ns is not None]
+    ends = [f.end_ns for f in files if f.end_ns is not None]
+    start, end = (min(starts), max(ends)) if starts and ends else (None, None)
+    duration_s = None if start is None or end is None else (end - start) / 1e9
+    clock: Literal["wall", "simulated"] | None = None
+    if start is not None:
+        clock = "wall" if start >= WALL_CLOCK_MIN_NS else "simulated"
+    notes = [f"{f.path}: {note}" for f in files for note in f.notes]
+    described = [f for f in files if f.scenario_name is not None]
+    scenario = described[0] if described else None
+    for other in described[1:]:
+        if scenario is not None and (other.fleet, other.scenario_name) != (
+                scenario.fleet, scenario.scenario_name):
+            notes.append(f"{other.path} holds fleet {other.fleet!r}, scenario "
+                         f"{other.scenario_name!r}, not that of {scenario.path}: not one run")
+    robots = scenario.robots if scenario is not None else [
+        RobotInfo(id=rid, leader=None)
+        for rid in sorted({r.id for f in files for r in f.robots})]
+    worst: LogStatus = "complete"
+    for f in files:
+        if f.status == "corrupt" or (f.status == "truncated" and worst == "complete"):
+            worst = f.status
+    channels = _combined_channels(files, duration_s)
+    wall = clock == "wall"
+    return LogSetInfo(
+        paths=[str(p) for p in paths], size_bytes=sum(f.size_bytes for f in files),
+        status=worst, message_count=sum(c.message_count for c in channels),
+        invalid_message_count=sum(c.message_count for c in channels if c.invalid),
+        clock=clock, start_ns=start, end_ns=end, duration_s=duration_s,
+        start_utc=_utc(start) if wall and start is not None else None,
+        end_utc=_utc(end) if wall and end is not None else None,
+        channels=channels,
+        recorder=_summed([f.recorder for f in files if f.recorder is not None]),
+        scenario_name=scenario.scenario_name if scenario else None,
+        scenario_source=scenario.scenario_source if scenario else None,
+        fleet=scenario.fleet if scenario else None,
+        robots=robots,
+        clocks=[_file_clock(p, metadata) for p, (_, metadata) in zip(paths, read, strict=True)],
+        files=files, notes=notes,
+    )
+
+
 def _recorder_line(counts: RecorderCounts) -> str:
     raw = f"{counts.invalid:,} invalid or off the contract"
     if counts.over_cap:
@@ -437,9 +582,63 @@ def _print_text(info: LogInfo, out: IO[str]) -> None:
         print(f"note: {note}", file=out)
 
 
-def run_info(path: Path, *, as_json: bool = False, full_scan: bool = False) -> int:
-    """Print what the recording at ``path`` holds; ``as_json`` prints the ``LogInfo`` as
-    JSON instead. A file cut short is reported, not an error (exit status 0)."""
+def _print_set_text(info: LogSetInfo, out: IO[str]) -> None:
+    def line(label: str, value: object) -> None:
+        print(f"{label + ':':<15}{value}", file=out)
+
+    line("Files", f"{len(info.files)} recordings of one run, {_size(info.size_bytes)}")
+    width = max(len(k.host or "-") for k in info.clocks)
+    for f, k in zip(info.files, info.clocks, strict=True):
+        status = f.status if f.status == "complete" else f"{f.status}: {f.problem}"
+        clock = (f"host {k.host or '-':<{width}}  {k.hostname or '?'}, clock synchronised "
+                 f"{k.clock_synchronised or '?'}"
+                 + (f" (max error {int(k.clock_max_error_us) / 1e6:g} s)"
+                    if k.clock_max_error_us.lstrip("-").isdigit() else ""))
+        print(f"  {f.path}  {f.message_count:,} msgs  {status}  {clock}", file=out)
+    line("Status", info.status)
+    line("Duration", "-" if info.duration_s is None else f"{info.duration_s:.6f} s")
+    line("Start", _time(info.start_ns, info.start_utc))
+    line("End", _time(info.end_ns, info.end_utc))
+    line("Messages", f"{info.message_count:,} ({info.invalid_message_count:,} kept raw as invalid)")
+    if info.scenario_name is not None:
+        line("Scenario", f"{info.scenario_name} (fleet {info.fleet}, from its "
+                         f"{info.scenario_source})")
+    else:
+        line("Scenario", f"none found (fleet {info.fleet or 'unknown'})")
+    line("Robots", len(info.robots))
+    rw = max((len(r.id) for r in info.robots), default=0)
+    for robot in info.robots:
+        role = f"follows {robot.leader}" if robot.leader else "no leader"
+        print(f"  {robot.id:<{rw}}  {role if info.scenario_source else 'leader unknown'}",
+              file=out)
+    if info.recorder is not None:
+        line("Recorders", _recorder_line(info.recorder) + " (summed)")
+    line("Channels", len(info.channels))
+    if info.channels:
+        tw = max(len(c.topic) for c in info.channels)
+        sw = max(len(c.schema_name or "-") for c in info.channels)
+        for c in info.channels:
+            rate = "-" if c.rate_msg_per_s is None else f"{c.rate_msg_per_s:.2f}"
+            print(f"  {c.topic:<{tw}}  {c.schema_name or '-':<{sw}}  {c.message_encoding}"
+                  f"  {c.message_count:>9,} msgs  {rate:>9} msg/s", file=out)
+    print("note: log times are each recorder's wall clock: across hosts they compare only "
+          "as far as the clocks are synchronised", file=out)
+    for note in info.notes:
+        print(f"note: {note}", file=out)
+
+
+def run_info(path: Path | Sequence[Path], *, as_json: bool = False,
+             full_scan: bool = False) -> int:
+    """Print what the recording at ``path`` holds (several: the recordings of one run,
+    as one); ``as_json`` prints the ``LogInfo`` (``LogSetInfo``) as JSON instead. A file
+    cut short is reported, not an error (exit status 0)."""
+    if not isinstance(path, Path):
+        set_info = log_set_info(path, full_scan=full_scan, progress=True)
+        if as_json:
+            print(set_info.model_dump_json(indent=2))
+        else:
+            _print_set_text(set_info, sys.stdout)
+        return 0
     info = log_info(path, full_scan=full_scan, progress=True)
     if as_json:
         print(info.model_dump_json(indent=2))

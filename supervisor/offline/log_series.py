@@ -4,7 +4,8 @@ Reads any formation recording (simulated or live). Robot states are parsed with 
 JSON parser straight into columns, along field names taken from the ``RobotState`` model
 (``loaded_state_paths`` says which, ``NOT_LOADED`` which not); every message's MCAP times
 and sequence go into per-topic columns. A file cut short is read up to its last complete
-chunk, and the result says so.
+chunk, and the result says so. Several recordings of one run (a recorder per host) are
+read as one, their messages merged by log time (``bus.recording.merge.LogSet``).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 import math
 import types
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
@@ -25,6 +26,7 @@ from pydantic import BaseModel
 from bus.keys import KeyInfo, parse_key
 from bus.messages import FormationCommand, RobotState, StartMessage
 from bus.recording import LoggedMessage, LogReader
+from bus.recording.merge import LogSet
 from robots.errors import FormationError
 from supervisor.offline.series import LoadedLog, RobotSeries, TopicSeries, fill_true_errors
 
@@ -276,13 +278,20 @@ class _Loader:
 
 
 def load_series(
-    path: str | Path, progress: Callable[[int], None] | None = None
+    path: str | Path | Sequence[str | Path], progress: Callable[[int], None] | None = None
 ) -> LoadedLog:
-    """Read every robot state of the recording at ``path`` into per-robot arrays.
+    """Read every robot state of the recording at ``path`` (or of the recordings of one
+    run, merged by log time) into per-robot arrays.
 
     ``progress(count)`` is called every 50,000 messages read.
     """
-    reader = LogReader(path)
+    reader: LogReader | LogSet
+    if isinstance(path, str | Path):
+        reader = LogReader(path)
+    elif len(path) == 1:
+        reader = LogReader(path[0])
+    else:
+        reader = LogSet(path)
     loader = _Loader(progress)
     for msg in reader.messages():
         loader.add(msg)

@@ -11,6 +11,9 @@ whether paced or not, and while the file is read.
 Messages of the raw channel (``bus.recording.raw``) go out on the topic each came on, as
 the recorder received them (so a replay reproduces a flood as well as a run), under the
 same key checks as every other; a damaged envelope is skipped and counted.
+
+Several recordings of one run (a recorder per host) are replayed as one, their messages
+merged by log time (``bus.recording.merge.LogSet``).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import zenoh
 
 from bus.keys import parse_key, settle_key
 from bus.recording import LoggedMessage, LogReader
+from bus.recording.merge import LogSet
 from bus.recording.replay import ReplayError, ReplayPlan, replay
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.errors import LogError
@@ -80,7 +84,8 @@ def received_messages(messages: Iterable[LoggedMessage]) -> tuple[list[LoggedMes
     return kept, damaged
 
 
-def _read_all(reader: LogReader, shutdown: ShutdownFlag) -> tuple[list[LoggedMessage], int]:
+def _read_all(reader: LogReader | LogSet, shutdown: ShutdownFlag
+              ) -> tuple[list[LoggedMessage], int]:
     def until_shutdown() -> Iterator[LoggedMessage]:
         for m in reader.messages():
             if shutdown.requested:
@@ -99,7 +104,8 @@ def _settle_key_for(plan: ReplayPlan) -> str:
 
 
 def run_replay(
-    log_path: Path, *, rate: float, loop: bool, topics: Sequence[str], start_offset_s: float,
+    log_path: Path | Sequence[Path], *, rate: float, loop: bool, topics: Sequence[str],
+    start_offset_s: float,
     fleet: str | None, connect: str, zenoh_config: Path | None = None,
     foxglove: str | None = None, serve_only: bool = False,
     into_live: bool = False,
@@ -107,6 +113,9 @@ def run_replay(
     if foxglove is not None:  # served to Foxglove, its playback bar driving the pace
         from supervisor.offline.playback import run_playback
 
+        if not isinstance(log_path, Path):
+            raise ReplayError("--foxglove: serves one recording; formation merge the run's "
+                              "files into one first")
         return run_playback(log_path, foxglove, rate=rate, loop=loop, topics=topics,
                             start_offset_s=start_offset_s, fleet=fleet, connect=connect,
                             zenoh_config=zenoh_config, serve_only=serve_only,
@@ -115,25 +124,27 @@ def run_replay(
         raise ReplayError("--serve-only: it goes with --foxglove (without it there is "
                           "nothing but zenoh to replay to)")
     shutdown = ShutdownFlag()
-    reader = LogReader(log_path)
+    reader = LogReader(log_path) if isinstance(log_path, Path) else LogSet(log_path)
     try:
         messages, damaged = _read_all(reader, shutdown)
     except _ShutdownRequestedError:
-        print(f"formation replay: interrupted while reading {log_path}", file=sys.stderr)
+        print(f"formation replay: interrupted while reading {reader.path}", file=sys.stderr)
         return EXIT_INTERRUPTED
     reader.check_not_refused()
     if damaged:
         print(f"warning: skipped {damaged:,} raw messages whose envelope is damaged (no "
               "topic to put them on)", file=sys.stderr)
     if reader.truncated:
-        print(f"warning: {log_path} was cut short ({reader.problem}); replaying its "
-              f"{len(messages)} complete messages", file=sys.stderr)
+        cut = (f"{log_path} was cut short ({reader.problem})" if isinstance(log_path, Path)
+               else f"a recording was cut short ({reader.problem})")
+        print(f"warning: {cut}; replaying its {len(messages)} complete messages",
+              file=sys.stderr)
     plan = ReplayPlan.build(messages, rate=rate, topics=topics, start_offset_s=start_offset_s,
                             fleet=fleet)
     for line in plan.warnings():
         print(line, file=sys.stderr)
     if not plan.messages:
-        print(f"{log_path}: no message matches; nothing to replay", file=sys.stderr)
+        print(f"{reader.path}: no message matches; nothing to replay", file=sys.stderr)
         return 1
     span_s = (plan.messages[-1].log_time_ns - plan.messages[0].log_time_ns) / 1e9
     pace = "as fast as possible" if rate == 0 else f"at {rate:g}x ({span_s / rate:.2f} s)"
