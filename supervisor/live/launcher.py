@@ -1103,8 +1103,13 @@ def run_fleet(opts: LaunchOptions) -> int:
               "files are on their machines (formation merge them with this one)",
               file=opts.out)
     record: Path | list[Path] = files[0] if len(files) == 1 else files
+    # The robots whose states the files hold: with a recorder per host, those of the
+    # hosts whose recorders ran here.
+    recorded = None if run.scenario.record == "one" else [
+        rid for r in run.layout.routers if r.host is not None
+        for rid in run.scenario.robots_on(r.host)]
     try:
-        starved = _print_summary(record, run.scenario, run.duration_s, opts.out)
+        starved = _print_summary(record, run.scenario, run.duration_s, opts.out, recorded)
     except Exception as exc:  # whatever went wrong, the summary must not hide the path
         print(f"no summary: {type(exc).__name__}: {exc}", file=opts.out)
         print(f"recording: {', '.join(map(str, files))}", file=opts.out)
@@ -1126,10 +1131,10 @@ def _recorder_deaths(recorders: list[_Child], out: TextIO) -> int:
 
 
 def _print_summary(record: Path | list[Path], scenario: Scenario, duration_s: float,
-                   out: TextIO) -> list[str]:
+                   out: TextIO, recorded: list[str] | None = None) -> list[str]:
     """Print the run's summary (of its recording, or of the hosts' recordings read as
     one); returns the followers that never had a usable leader state (a run where one did
-    not fails)."""
+    not fails). ``recorded`` are the robots whose states the files hold (None: all)."""
     from bus.recording import LogReader
     from bus.recording.merge import LogSet
     from supervisor.offline.analysis import analyze_series, starved_followers
@@ -1166,7 +1171,8 @@ def _print_summary(record: Path | list[Path], scenario: Scenario, duration_s: fl
         print(f"the recorder kept {counts.invalid + counts.over_cap} messages on its raw "
               f"channel: {counts.invalid} invalid or off the fleet's keys, {counts.over_cap} "
               "valid past its channel cap (formation info shows them)", file=out)
-    starved = starved_followers(log, scenario)
+    starved = [rid for rid in starved_followers(log, scenario)
+               if recorded is None or rid in recorded]
     print_warnings(report.model_copy(update={"starved": starved}), out)
     print(f"{label}: {names}", file=out)
     return starved
