@@ -11,7 +11,6 @@ compare in real time only as far as their clocks are synchronised.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import socket
 import time
 
@@ -30,7 +29,7 @@ def _synchronisation() -> dict[str, str]:
     """``clock_synchronised`` (``yes``, ``no`` or ``unknown``) and, when the kernel says,
     ``clock_max_error_us`` and ``clock_est_error_us``."""
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
         buf = ctypes.create_string_buffer(_TIMEX_BYTES)  # modes = 0: read only
         state = libc.adjtimex(buf)
     except (OSError, AttributeError):
