@@ -143,10 +143,15 @@ class LogSet:
 
     def messages(self) -> Iterator[LoggedMessage]:
         """Every complete message of every input, in log-time order, on the set's channels."""
+        for channel_id, message in self.merged():
+            yield dataclasses.replace(message, channel_id=channel_id)
+
+    def merged(self) -> Iterator[tuple[int, LoggedMessage]]:
+        """Every complete message of every input in log-time order, with the set's id of
+        its channel (the message keeps its input's)."""
         streams = [self._in_order(i) for i in self._inputs]
         for _, index, _, message in heapq.merge(*streams):
-            channel_id = self._channel_id(self._inputs[index], message.channel_id)
-            yield dataclasses.replace(message, channel_id=channel_id)
+            yield self._channel_id(self._inputs[index], message.channel_id), message
         for i in self._inputs:  # channels no message used, with their schemas
             for source_id in i.reader.channels:
                 self._channel_id(i, source_id)
@@ -154,17 +159,19 @@ class LogSet:
     def _in_order(self, source: _Input) -> Iterator[tuple[int, int, int, LoggedMessage]]:
         """``source``'s messages as (log time, input, position, message), in log-time
         order within ``REORDER_WINDOW``."""
+        window = REORDER_WINDOW
         pending: list[tuple[int, int, int, LoggedMessage]] = []
         released = -1
         for n, message in enumerate(source.reader.messages()):
             source.counted[0] = n + 1
-            if message.log_time_ns < released:
+            t = message.log_time_ns
+            if t < released:
                 raise MergeError(
-                    f"{source.path}: a message logged at {message.log_time_ns} ns comes "
-                    f"after more than {REORDER_WINDOW:,} of later log times; it is not in "
-                    "log-time order (formation merge reorders within that many)")
-            heapq.heappush(pending, (message.log_time_ns, source.index, n, message))
-            if len(pending) > REORDER_WINDOW:
+                    f"{source.path}: a message logged at {t} ns comes after more than "
+                    f"{window:,} of later log times; it is not in log-time order "
+                    "(formation merge reorders within that many)")
+            heapq.heappush(pending, (t, source.index, n, message))
+            if len(pending) > window:
                 item = heapq.heappop(pending)
                 released = item[0]
                 yield item
@@ -340,8 +347,8 @@ def write_merged(logs: LogSet, output: IO[bytes], *,
         return out
 
     messages = 0
-    for message in logs.messages():
-        writer.add_message(channel_id(message.channel_id), log_time=message.log_time_ns,
+    for set_id, message in logs.merged():
+        writer.add_message(channel_id(set_id), log_time=message.log_time_ns,
                            data=message.data, publish_time=message.publish_time_ns,
                            sequence=message.sequence)
         messages += 1

@@ -293,7 +293,10 @@ def load_series(
     else:
         reader = LogSet(path)
     loader = _Loader(progress)
-    for msg in reader.messages():
+    # Columns go by topic and schema: a set's messages need not be given its channel ids.
+    messages = (reader.messages() if isinstance(reader, LogReader)
+                else (m for _, m in reader.merged()))
+    for msg in messages:
         loader.add(msg)
     reader.check_not_refused()
     robots = {rid: columns.series(rid) for rid, columns in loader.robots.items()}

@@ -19,13 +19,28 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from bus.recording import SCENARIO_METADATA
 from bus.recording.merge import LogSet, MergeCounts, write_merged
 from robots.errors import LogError
+from robots.scenario import Scenario
 from supervisor.offline.progress import Progress
 
 __all__ = ["merge_logs", "run_merge"]
 
 _PROGRESS_EVERY = 1000
+
+
+def _run_duration_s(logs: LogSet) -> float | None:
+    """The run's duration from the scenario an input has stored so far, if any (a
+    recorder per host stores it as it opens its file)."""
+    for reader in logs.readers:
+        meta = reader.metadata.get(SCENARIO_METADATA)
+        if meta is not None:
+            try:
+                return float(Scenario.model_validate_json(meta.get("scenario", "")).duration_s)
+            except ValueError:
+                continue
+    return None
 
 
 def _check_output(inputs: Sequence[Path], out: Path, force: bool) -> None:
@@ -56,15 +71,19 @@ def merge_logs(inputs: Sequence[Path], out: Path, *, force: bool = False,
     bar = Progress(f"merging {len(inputs)} files", unit=" s") if progress else None
     first_ns: list[int] = []
     count = [0]
+    duration_s: list[float] = []
 
     def seen(log_time_ns: int) -> None:
         count[0] += 1
-        if bar is None or count[0] % _PROGRESS_EVERY:
-            return
         if not first_ns:
             first_ns.append(log_time_ns)
+        if bar is None or count[0] % _PROGRESS_EVERY:
+            return
         done_s = max(0.0, (log_time_ns - first_ns[0]) / 1e9)
-        bar.update(done_s, done_s, f"{count[0]:,} messages")
+        if not duration_s and (found := _run_duration_s(logs)) is not None:
+            duration_s.append(found)
+        total_s = max(done_s, duration_s[0] if duration_s else 0.0)
+        bar.update(done_s, total_s, f"{count[0]:,} messages")
 
     try:
         with part.open("xb") as f:
