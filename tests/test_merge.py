@@ -17,12 +17,14 @@ from bus.recording import LogWriter
 from bus.recording import merge as merge_module
 from bus.recording.clock import CLOCK_METADATA, clock_metadata
 from bus.recording.merge import LogSet, MergeError
+from bus.recording.replay import ReplayPlan
 from robots.errors import LogError
 from robots.scenario import Scenario
 from robots.simulation import simulate
 from supervisor.cli import EXIT_BAD_INPUT, main
 from supervisor.offline.info_cmd import log_set_info
 from supervisor.offline.merge_cmd import merge_logs
+from supervisor.offline.replay_cmd import received_messages
 from supervisor.offline.simulation_log import write_trace
 
 FLEET = "f"
@@ -309,3 +311,18 @@ def test_a_set_refuses_the_same_file_twice_and_names_a_missing_one(
         LogSet([a, a])
     with pytest.raises(LogError, match="no such file"):
         LogSet([a, tmp_path / "gone.mcap"])
+
+
+def test_a_replay_of_a_set_goes_out_in_log_time_order_across_its_files(
+    two_hosts: tuple[Path, Path], capsys: pytest.CaptureFixture[str],
+) -> None:
+    messages, damaged = received_messages(LogSet(list(two_hosts)).messages())
+    plan = ReplayPlan.build(messages, rate=0.0)
+    assert damaged == 0
+    assert [(m.topic, m.log_time_ns) for m in plan.messages] == [
+        (tick_key(FLEET), T0_NS + 10), (state_key(FLEET, "leader"), T0_NS + 20),
+        (state_key(FLEET, "f1"), T0_NS + 20), (tick_key(FLEET), T0_NS + 40),
+        (state_key(FLEET, "f1"), T0_NS + 45), (state_key(FLEET, "leader"), T0_NS + 50)]
+    # Foxglove's playback serves one file: a set is refused before anything starts.
+    assert main(["replay", *map(str, two_hosts), "--foxglove"]) == EXIT_BAD_INPUT
+    assert "--foxglove: serves one recording" in capsys.readouterr().err

@@ -819,9 +819,9 @@ def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
         files = ", ".join(f"{c.name} {c.output}" for c in fleet.by_role("recorder"))
         print(f"recording per host: {files}", file=opts.out)
     if not layout.runs_supervisor:
-        print(f"the supervisor{'' if run.scenario.record == 'per-host' else ' and recorder'} "
-              f"run{'s' if run.scenario.record == 'per-host' else ''} on host "
-              f"{layout.supervisor_host!r}", file=opts.out)
+        who = ("the supervisor runs" if run.scenario.record == "per-host"
+               else "the supervisor and recorder run")
+        print(f"{who} on host {layout.supervisor_host!r}", file=opts.out)
     if run.secure_configs:
         print(f"secure: the router admits only this run's processes; operator commands need "
               f"--zenoh-config {run.secure_configs['operator']}", file=opts.out)

@@ -111,11 +111,11 @@ def run_replay(
     into_live: bool = False,
 ) -> int:
     if foxglove is not None:  # served to Foxglove, its playback bar driving the pace
-        from supervisor.offline.playback import run_playback
-
         if not isinstance(log_path, Path):
             raise ReplayError("--foxglove: serves one recording; formation merge the run's "
                               "files into one first")
+        from supervisor.offline.playback import run_playback
+
         return run_playback(log_path, foxglove, rate=rate, loop=loop, topics=topics,
                             start_offset_s=start_offset_s, fleet=fleet, connect=connect,
                             zenoh_config=zenoh_config, serve_only=serve_only,
