@@ -16,6 +16,15 @@ Foxglove it needs the operator's. Everything else is denied.
 The configs are written into a folder created new for the run (mode 0700, files 0600,
 never through a link), since whoever reads them holds the run's identities. Without TLS
 the passwords cross the link in clear: fine on loopback, not across a network.
+
+A fleet across ``[[hosts]]`` has a router per host, each with the same rules, and a
+folder per host (``write_host_folders``) holding only what that host needs: its router's
+config and dictionary, and the configs of its own processes. Routers authenticate like
+clients: a router that connects to another host's router presents its own user name
+(``router-<host>``) and password, which the other's dictionary admits and whose subject
+may carry all of the fleet's traffic across the link; the connected-to router is known
+to the one that dialled it by its zenoh id only (zenoh's user/password authentication
+proves the opener's identity, not the listener's).
 """
 
 from __future__ import annotations
@@ -33,13 +42,20 @@ from typing import Any
 
 from bus.keys import ROOT
 from robots.errors import FormationError
+from robots.scenario import Scenario
 
 __all__ = [
+    "HOST_MANIFEST",
     "ROUTER_CONFIG",
     "AccessError",
     "FleetIdentities",
+    "HostFolders",
+    "HostSide",
     "SecureFolder",
     "access_control",
+    "host_sides",
+    "read_host_folder",
+    "write_host_folders",
     "write_secure_configs",
 ]
 
@@ -48,6 +64,12 @@ ROUTER_CONFIG = "router"
 
 PASSWORDS_FILE = "passwords.txt"
 """The router's dictionary of ``user:password`` lines, in the secure folder."""
+
+HOST_MANIFEST = "host.json"
+"""In a host's folder: which fleet and host it is for (``{"fleet": ..., "host": ...}``)."""
+
+SUPERVISOR_SIDE = ("supervisor", "recorder", "operator", "view")
+"""The processes that run beside the supervisor, on its host."""
 
 _MEMBER_MESSAGES = ["declare_subscriber", "liveliness_token", "declare_liveliness_subscriber",
                     "liveliness_query"]
@@ -72,12 +94,18 @@ class FleetIdentities:
     robots: dict[str, str]
     view: str = ""
     """The live view's (``formation view``), receive-only; empty: no view."""
+    routers: dict[str, str] = field(default_factory=dict)
+    """Across ``[[hosts]]``: each host's router (user ``router-<host>``), by host name."""
+    launchers: dict[str, str] = field(default_factory=dict)
+    """Across ``[[hosts]]``: each host's launcher (user ``launcher-<host>``), by host."""
     secret: str = field(default_factory=lambda: secrets.token_hex(32), repr=False)
 
     @classmethod
-    def generate(cls, robot_ids: list[str], nonce: str | None = None) -> FleetIdentities:
-        """Fresh ids for one run; the same ``nonce`` gives the same ids. The passwords are
-        always fresh: no nonce reproduces them."""
+    def generate(cls, robot_ids: list[str], nonce: str | None = None,
+                 hosts: tuple[str, ...] = ()) -> FleetIdentities:
+        """Fresh ids for one run (and a router and launcher for each of ``hosts``); the
+        same ``nonce`` gives the same ids. The passwords are always fresh: no nonce
+        reproduces them."""
         seed = nonce if nonce is not None else secrets.token_hex(16)
 
         def zid(name: str) -> str:
@@ -85,7 +113,9 @@ class FleetIdentities:
             return "a" + hashlib.sha256(f"{seed}/{name}".encode()).hexdigest()[:31]
 
         return cls(zid("supervisor"), zid("recorder"), zid("launcher"), zid("operator"),
-                   {r: zid(f"robot/{r}") for r in robot_ids}, view=zid("view"))
+                   {r: zid(f"robot/{r}") for r in robot_ids}, view=zid("view"),
+                   routers={h: zid(f"router/{h}") for h in hosts},
+                   launchers={h: zid(f"launcher/{h}") for h in hosts})
 
     def by_process(self) -> dict[str, str]:
         """Process name (``supervisor``, ``recorder``, ``launcher``, ``operator``,
@@ -96,6 +126,16 @@ class FleetIdentities:
             out["view"] = self.view
         out.update({f"robot-{r}": z for r, z in self.robots.items()})
         return out
+
+    def zid_of(self, user: str) -> str:
+        """The zenoh id of ``user`` (a process name of ``by_process``, or
+        ``router-<host>`` or ``launcher-<host>`` across hosts)."""
+        kind, _, host = user.partition("-")
+        if kind == "router" and host in self.routers:
+            return self.routers[host]
+        if kind == "launcher" and host in self.launchers:
+            return self.launchers[host]
+        return self.by_process()[user]
 
     def password(self, process_name: str) -> str:
         """The password of ``process_name`` for this run (64 hex digits)."""
@@ -114,8 +154,13 @@ def _subject(process_name: str, zid: str) -> dict[str, Any]:
     return {"id": process_name, "usernames": [process_name], "zids": [zid]}
 
 
-def access_control(fleet: str, ids: FleetIdentities) -> dict[str, Any]:
-    """The router's ``access_control`` block for ``fleet``."""
+def access_control(fleet: str, ids: FleetIdentities,
+                   links: dict[str, bool] | None = None) -> dict[str, Any]:
+    """The router's ``access_control`` block for ``fleet``. Across hosts, ``links`` names
+    the other hosts' routers linked to this one: True for one that connects here (known
+    by its user name and id together, as a client is), False for one this router
+    connects to (known by its id: it presents no password to the router that dials it).
+    Every host's launcher has a subject of its own."""
     base = f"{ROOT}/{fleet}"
     rules = [
         _rule("member", ["ingress"], _MEMBER_MESSAGES, [f"{base}/**"]),
@@ -129,6 +174,10 @@ def access_control(fleet: str, ids: FleetIdentities) -> dict[str, Any]:
               [f"{base}/supervisor/request", f"{base}/supervisor/status"]),
         _rule("launcher-asks", ["ingress"], ["query"], [f"{base}/supervisor/status"]),
     ]
+    if links:
+        # A linked router carries whatever the other host's router admitted from its own
+        # clients (the same rules there), in both directions.
+        rules.append(_rule("router-link", ["ingress", "egress"], _DELIVERED, [f"{base}/**"]))
     subjects = [_subject(name, getattr(ids, name))
                 for name in ("supervisor", "recorder", "launcher", "operator")]
     if ids.view:
@@ -141,6 +190,15 @@ def access_control(fleet: str, ids: FleetIdentities) -> dict[str, Any]:
         {"rules": ["member", "deliver", "launcher-asks"], "subjects": ["launcher"]},
         {"rules": ["deliver", "operator-asks"], "subjects": ["operator"]},
     ]
+    for host, zid in ids.launchers.items():
+        subjects.append(_subject(f"launcher-{host}", zid))
+        policies.append({"rules": ["member", "deliver", "launcher-asks"],
+                         "subjects": [f"launcher-{host}"]})
+    for host, dials_here in (links or {}).items():
+        name = f"router-{host}"
+        subjects.append(_subject(name, ids.routers[host]) if dials_here
+                        else {"id": name, "zids": [ids.routers[host]]})
+        policies.append({"rules": ["router-link"], "subjects": [name]})
     for robot_id, zid in ids.robots.items():
         rules.append(_rule(f"robot-{robot_id}-says", ["ingress"], ["put"],
                            [f"{base}/robot/{robot_id}/state"]))
@@ -255,3 +313,155 @@ def write_secure_configs(folder: SecureFolder, fleet: str, ids: FleetIdentities,
 
 def _json(config: dict[str, Any]) -> str:
     return json.dumps(config, indent=2) + "\n"
+
+
+@dataclass(frozen=True)
+class HostSide:
+    """One host of a fleet as its folder sees it: its robots, whether the supervisor (and
+    recorder, operator, view) run there, and the other hosts whose routers link to its
+    own (``links``, as ``access_control`` takes them)."""
+
+    name: str
+    robots: tuple[str, ...]
+    runs_supervisor: bool
+    links: dict[str, bool]
+
+
+def _reached(endpoint: str) -> set[str]:
+    """The forms a router's ``listen`` endpoint is dialled by on one machine."""
+    proto, _, address = endpoint.partition("/")
+    host, _, port = address.rpartition(":")
+    loopback = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}.get(host)
+    return {endpoint} | ({f"{proto}/{loopback}:{port}"} if loopback else set())
+
+
+def host_sides(scenario: Scenario) -> list[HostSide]:
+    """Every host of ``scenario``'s ``[[hosts]]`` with the routers linked to its own.
+
+    Host X dials host Y when one of X's ``connect`` endpoints is where Y listens; an
+    endpoint that names no host's ``listen`` (another machine's address, as a deployment
+    writes it) could be any other host's router, so X is taken to dial each of them (and
+    each of them to know X by its password when X dials it)."""
+    hosts = scenario.hosts
+    dials: dict[str, set[str]] = {}
+    for h in hosts:
+        others = [o for o in hosts if o.name != h.name]
+        dials[h.name] = set()
+        for endpoint in h.connect:
+            named = {o.name for o in others if endpoint in _reached(o.listen)}
+            dials[h.name] |= named or {o.name for o in others}
+    sup = scenario.effective_supervisor_host()
+    sides = []
+    for h in hosts:
+        links = {o.name: False for o in hosts if o.name in dials[h.name]}
+        links.update({o.name: True for o in hosts
+                      if h.name in dials[o.name] and o.name not in links})
+        sides.append(HostSide(h.name, tuple(scenario.robots_on(h.name)), h.name == sup,
+                              links))
+    return sides
+
+
+def _host_processes(side: HostSide) -> dict[str, str]:
+    """The client configs of ``side``'s folder: file name (without ``.json5``) to user."""
+    users = {"launcher": f"launcher-{side.name}"}
+    if side.runs_supervisor:
+        users.update({name: name for name in SUPERVISOR_SIDE})
+    users.update({f"robot-{r}": f"robot-{r}" for r in side.robots})
+    return users
+
+
+def _write_host_folder(folder: SecureFolder, fleet: str, side: HostSide,
+                       ids: FleetIdentities, extra: dict[str, Any]) -> dict[str, Path]:
+    users = _host_processes(side)
+    admitted = list(users.values())
+    admitted += [f"router-{h}" for h, dials_here in side.links.items() if dials_here]
+    folder.write(HOST_MANIFEST, json.dumps({"fleet": fleet, "host": side.name}) + "\n")
+    folder.write(PASSWORDS_FILE, "".join(f"{u}:{ids.password(u)}\n" for u in admitted))
+    name = f"router-{side.name}"
+    usrpwd: dict[str, str] = {"dictionary_file": PASSWORDS_FILE}
+    if any(not dials_here for dials_here in side.links.values()):
+        usrpwd.update(user=name, password=ids.password(name))
+    router = _merged(extra, {"id": ids.routers[side.name],
+                             "access_control": access_control(fleet, ids, side.links),
+                             "transport": {"auth": {"usrpwd": usrpwd}}})
+    written = {name: folder.write(f"{ROUTER_CONFIG}.json5", _json(router))}
+    for file_name, user in users.items():
+        own = {"id": ids.zid_of(user), "transport": {"auth": {"usrpwd": {"user": user,
+                                                           "password": ids.password(user)}}}}
+        written[user] = folder.write(f"{file_name}.json5", _json(_merged(extra, own)))
+    return written
+
+
+class HostFolders:
+    """A folder created new (as ``SecureFolder``) holding a folder per host of a fleet,
+    each one ``SecureFolder`` too, written by ``write_host_folders``. ``configs[host]``
+    maps each process's user name (``router-<host>``, ``launcher-<host>``,
+    ``supervisor``, ``robot-<id>``, ...) to its config file in that host's folder."""
+
+    def __init__(self, root: SecureFolder) -> None:
+        self.root = root
+        self.folders: dict[str, SecureFolder] = {}
+        self.configs: dict[str, dict[str, Path]] = {}
+
+    def remove(self) -> None:
+        """Remove every host's folder, then the root (as ``SecureFolder.remove``)."""
+        for folder in self.folders.values():
+            folder.remove()
+        self.root.remove()
+
+
+def write_host_folders(root: Path, scenario: Scenario, ids: FleetIdentities,
+                       extra: dict[str, Any] | None = None) -> HostFolders:
+    """A folder per host of ``scenario``'s ``[[hosts]]`` under ``root`` (created new):
+    ``root/<host>/`` holds ``host.json``, that host's router's ``router.json5`` and
+    ``passwords.txt`` (its own processes and the routers that connect to it), and a
+    config per process of the host (``launcher.json5``, ``robot-<id>.json5``; on the
+    supervisor's host also ``supervisor``, ``recorder``, ``operator``, ``view``).
+    ``ids`` needs a router and launcher for every host. ``extra`` (TLS) is merged into
+    every file. Everything written is removed again if a write fails."""
+    folders = HostFolders(SecureFolder(root))
+    try:
+        for side in host_sides(scenario):
+            folder = SecureFolder(root / side.name)
+            folders.folders[side.name] = folder
+            folders.configs[side.name] = _write_host_folder(folder, scenario.name, side, ids,
+                                                            extra or {})
+    except BaseException:
+        folders.remove()
+        raise
+    return folders
+
+
+def read_host_folder(path: Path, scenario: Scenario, host: str) -> dict[str, Path]:
+    """The configs of ``host``'s folder written by ``write_host_folders`` (and copied to
+    that host), by user name as ``HostFolders.configs`` has them. Raises ``AccessError``
+    naming what is wrong: not a folder of its owner's alone, another fleet's or host's,
+    a file missing."""
+    try:
+        info = path.lstat()
+    except OSError as exc:
+        raise AccessError(f"{path}: cannot read the host's secure folder: {exc.strerror}"
+                          ) from None
+    if not stat.S_ISDIR(info.st_mode):
+        raise AccessError(f"{path}: not a folder (expected a host's folder written by "
+                          "formation secure init)")
+    if info.st_uid != os.getuid() or stat.S_IMODE(info.st_mode) & 0o077:
+        raise AccessError(f"{path}: others may read it (mode {stat.S_IMODE(info.st_mode):o}); "
+                          "a secure folder must be its owner's alone: chmod 700")
+    try:
+        manifest = json.loads((path / HOST_MANIFEST).read_text(encoding="utf-8"))
+        fleet, its_host = str(manifest["fleet"]), str(manifest["host"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise AccessError(f"{path / HOST_MANIFEST}: unreadable ({exc}); expected a host's "
+                          "folder written by formation secure init") from None
+    if (fleet, its_host) != (scenario.name, host):
+        raise AccessError(f"{path}: the folder of host {its_host!r} of fleet {fleet!r}; "
+                          f"expected host {host!r} of fleet {scenario.name!r}")
+    side = next(s for s in host_sides(scenario) if s.name == host)
+    files = {f"router-{host}": f"{ROUTER_CONFIG}.json5"}
+    files.update({user: f"{name}.json5" for name, user in _host_processes(side).items()})
+    missing = [name for name in files.values() if not (path / name).is_file()]
+    if missing:
+        raise AccessError(f"{path}: missing {', '.join(sorted(missing))} (the scenario has "
+                          "changed since formation secure init? write the folders again)")
+    return {user: path / name for user, name in files.items()}

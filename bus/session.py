@@ -115,6 +115,13 @@ def router_config(
     routers at ``connect`` (other hosts' routers: it starts without them and keeps trying
     until they answer)."""
     config = _base("router", lease_ms, extra_config)
+    if extra_config is not None:
+        # A host's secure folder names its dictionary beside the config, wherever the
+        # folder was copied to (bus.access.write_host_folders).
+        dictionary = json.loads(config.get_json("transport/auth/usrpwd/dictionary_file"))
+        if isinstance(dictionary, str) and not Path(dictionary).is_absolute():
+            _insert(config, "transport/auth/usrpwd/dictionary_file",
+                    str(extra_config.absolute().parent / dictionary))
     _insert(config, "listen/endpoints", [_endpoint(listen)])
     if connect:
         _insert(config, "connect/endpoints", [_endpoint(c) for c in connect])

@@ -161,9 +161,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
         scenario_path=args.scenario, duration_s=args.duration_s, recording_path=args.record,
         lockstep=args.lockstep, listen=args.listen, host=args.host,
         zenoh_config=args.zenoh_config,
-        quiet=args.quiet, secure=args.secure, foxglove=args.foxglove,
+        quiet=args.quiet, secure=args.secure, secure_dir=args.secure_dir,
+        foxglove=args.foxglove,
         **({} if args.max_robots is None else {"max_robots": args.max_robots}),
     ))
+
+
+def _cmd_secure(args: argparse.Namespace) -> int:
+    from supervisor.live.secure_cmd import init_secure_folders
+
+    return init_secure_folders(args.scenario, args.out_dir, sys.stdout,
+                               zenoh_config=args.zenoh_config)
 
 
 def _check_finite(flag: str, value: float | None) -> None:
@@ -349,6 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.add_argument("--secure", action="store_true",
                    help="the router admits only this run's processes, each to its own keys")
+    p.add_argument("--secure-dir", type=Path, metavar="DIR",
+                   help="with --host: the host's folder written by formation secure init "
+                        "(implies --secure)")
     foxglove_option(p, "also start a live view for Foxglove on HOST:PORT")
     # The default is robots.scenario.DEFAULT_MAX_ROBOTS, not imported here: pydantic
     # would add 0.2 s to every command's start.
@@ -356,6 +367,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start at most N robot processes (default 128)")
     network(p, connect=False)
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("secure", help="credentials of a fleet across [[hosts]]")
+    secure_sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    p = secure_sub.add_parser("init", help="write a folder of credentials per host, once")
+    p.add_argument("scenario", type=Path, help="scenario TOML with [[hosts]]")
+    p.add_argument("out_dir", type=Path, metavar="OUTDIR",
+                   help="folder to create (new): OUTDIR/<host>/ for each host")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="TLS settings (transport.link.tls) to put in every config")
+    p.set_defaults(func=_cmd_secure)
 
     p = sub.add_parser("router", help="a zenoh router for the fleet")
     p.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT", type=_endpoint,

@@ -18,7 +18,7 @@ from supervisor.cli import EXIT_BAD_INPUT, build_parser, main
 SUBCOMMANDS = [
     ["simulate"], ["analyze"], ["info"], ["repair"], ["export"], ["run"], ["router"],
     ["robot"], ["supervisor"], ["command"], ["command", "set"], ["command", "shape"],
-    ["command", "status"], ["replay"], ["record"], ["view"],
+    ["command", "status"], ["replay"], ["record"], ["view"], ["secure"], ["secure", "init"],
 ]
 
 BAD_ARGUMENTS: dict[str, list[str]] = {
@@ -37,6 +37,7 @@ BAD_ARGUMENTS: dict[str, list[str]] = {
     "run: --listen garbage": ["run", "--listen", "garbage"],
     "run: a scenario with two problems": ["run", "{bad_scenario}"],
     "router: --listen with no port": ["router", "--listen", "tcp/127.0.0.1"],
+    "secure init: no OUTDIR": ["secure", "init", "{file}"],
     "robot: without --id": ["robot"],
     "robot: --connect garbage": ["robot", "--id", "leader", "--connect", "garbage"],
     "supervisor: --connect with a bad port": ["supervisor", "--connect", "tcp/127.0.0.1:70000"],

@@ -34,7 +34,16 @@ from typing import IO, Protocol, TextIO
 
 import zenoh
 
-from bus.access import FleetIdentities, SecureFolder, write_secure_configs
+from bus.access import (
+    ROUTER_CONFIG,
+    AccessError,
+    FleetIdentities,
+    HostFolders,
+    SecureFolder,
+    read_host_folder,
+    write_host_folders,
+    write_secure_configs,
+)
 from bus.foxglove_server import app_link, check_address, parse_address, ws_url
 from bus.keys import alive_key, alive_pattern, status_key
 from bus.messages import FleetStatus, MessageError, decode
@@ -116,6 +125,9 @@ class LaunchOptions:
     zenoh_config: Path | None = None
     quiet: bool = False
     secure: bool = False
+    secure_dir: Path | None = None
+    """With ``--host``: the host's folder ``formation secure init`` wrote (implies
+    ``secure``); None: a rehearsal writes every host's folder for the run."""
     foxglove: str | None = None
     """``HOST:PORT`` of a live view for Foxglove to start as one more child, or None."""
     max_robots: int = DEFAULT_MAX_ROBOTS
@@ -229,7 +241,8 @@ class _Run:
     recording_path: Path
     secure_configs: dict[str, Path]
     layout: HostLayout
-    secure_folder: SecureFolder | None = None
+    secure_folder: SecureFolder | HostFolders | None = None
+    """The credentials written for this run alone, removed at its end."""
 
     def zenoh_config(self, process_name: str, default: Path | None) -> Path | None:
         return self.secure_configs.get(process_name, default)
@@ -748,16 +761,20 @@ def _resolve(opts: LaunchOptions) -> _Run:
     """The run ``opts`` ask for; writes the ``--secure`` config files, if asked."""
     scenario = load_scenario(opts.scenario_path, max_robots=opts.max_robots)
     layout = host_layout(scenario, opts.host, opts.listen)
-    secure = opts.secure or scenario.secure
-    if secure and scenario.hosts:
-        raise LaunchError("--secure: access control across [[hosts]] is not built yet; "
-                          "run without --secure (or without [[hosts]])")
-    listen = layout.routers[0].listen
-    # With --secure, --zenoh-config gives only the TLS settings every process shares.
-    tls = tls_settings(opts.zenoh_config) if secure and opts.zenoh_config is not None else {}
-    if secure and (why := insecure_endpoint_reason(listen, tls=bool(tls))) is not None:
-        raise LaunchError(f"--secure: {why}; listen on 127.0.0.1, or use a tls/ endpoint "
-                          "with TLS settings in --zenoh-config")
+    secure = opts.secure or scenario.secure or opts.secure_dir is not None
+    _check_secure_dir(opts, secure)
+    # With --secure, --zenoh-config gives only the TLS settings every process shares (a
+    # host's folder has them in its router's config).
+    tls_file = opts.zenoh_config
+    if opts.secure_dir is not None and (opts.secure_dir / f"{ROUTER_CONFIG}.json5").is_file():
+        tls_file = opts.secure_dir / f"{ROUTER_CONFIG}.json5"
+    tls = tls_settings(tls_file) if secure and tls_file is not None else {}
+    if secure:
+        for router in layout.routers:
+            for endpoint in (router.listen, *router.connect):
+                if (why := insecure_endpoint_reason(endpoint, tls=bool(tls))) is not None:
+                    raise LaunchError(f"--secure: {why}; listen on 127.0.0.1, or use a tls/ "
+                                      "endpoint with TLS settings in --zenoh-config")
     for router in layout.routers:
         _check_listen(router.listen)
     if opts.foxglove is not None:
@@ -771,6 +788,8 @@ def _resolve(opts: LaunchOptions) -> _Run:
     recording_path.parent.mkdir(parents=True, exist_ok=True)
     if not secure:
         return _Run(scenario, duration_s, recording_path, {}, layout)
+    if scenario.hosts:
+        return _secure_hosts_run(opts, scenario, duration_s, recording_path, layout, tls)
     ids = FleetIdentities.generate([r.id for r in scenario.robots])
     folder = SecureFolder(recording_path.with_name(f"{recording_path.stem}.secure"))
     try:
@@ -780,6 +799,46 @@ def _resolve(opts: LaunchOptions) -> _Run:
         folder.remove()
         raise
     return _Run(scenario, duration_s, recording_path, configs, layout, folder)
+
+
+def _check_secure_dir(opts: LaunchOptions, secure: bool) -> None:
+    """``--secure-dir`` is one host's folder: for ``--host`` of a scenario with hosts."""
+    if opts.secure_dir is not None and opts.host is None:
+        raise LaunchError(f"--secure-dir {opts.secure_dir}: one host's folder, for --host "
+                          "NAME; a rehearsal of every host writes its own folders")
+    if secure and opts.host is not None and opts.secure_dir is None:
+        raise LaunchError(f"--secure with --host {opts.host}: the hosts' launchers must share "
+                          f"the run's credentials: write them once with formation secure init "
+                          f"FLEET.toml OUTDIR, then give --secure-dir OUTDIR/{opts.host}")
+    if opts.secure_dir is not None and opts.zenoh_config is not None:
+        raise LaunchError("--zenoh-config with --secure-dir: the folder's configs already "
+                          "hold the TLS settings given to formation secure init")
+
+
+def _secure_hosts_run(opts: LaunchOptions, scenario: Scenario, duration_s: float,
+                      recording_path: Path, layout: HostLayout, tls: dict[str, object]
+                      ) -> _Run:
+    """A secure run across hosts: every host's folder written for a rehearsal (removed at
+    its end), or the one host's folder ``--secure-dir`` names. The launcher's own config
+    is the one of the host whose router it watches through."""
+    host_of_launcher = next(r.host for r in layout.routers if r.local == layout.launcher_endpoint)
+    written: HostFolders | None = None
+    if opts.secure_dir is not None:
+        assert opts.host is not None  # _check_secure_dir
+        try:
+            configs = read_host_folder(opts.secure_dir, scenario, opts.host)
+        except AccessError as exc:
+            raise LaunchError(f"--secure-dir: {exc}") from None
+    else:
+        ids = FleetIdentities.generate([r.id for r in scenario.robots],
+                                       hosts=tuple(scenario.host_names()))
+        written = write_host_folders(recording_path.with_name(f"{recording_path.stem}.secure"),
+                                     scenario, ids,
+                                     {"transport": {"link": {"tls": tls}}} if tls else None)
+        configs = {user: path for host in written.configs.values()
+                   for user, path in host.items()}
+    configs["launcher"] = configs[f"launcher-{host_of_launcher}"]
+    return _Run(scenario, duration_s, recording_path, configs, layout, written)
 
 
 def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
@@ -799,8 +858,11 @@ def _start(fleet: _Fleet, run: _Run, opts: LaunchOptions) -> None:
         print(f"the supervisor and recorder run on host {layout.supervisor_host!r}",
               file=opts.out)
     if run.secure_configs:
-        print(f"secure: the router admits only this run's processes; operator commands need "
-              f"--zenoh-config {run.secure_configs['operator']}", file=opts.out)
+        operator = run.secure_configs.get("operator")
+        routers_ = "the routers admit" if len(layout.routers) > 1 else "the router admits"
+        print(f"secure: {routers_} only this run's processes"
+              + (f"; operator commands need --zenoh-config {operator}" if operator else ""),
+              file=opts.out)
     if opts.foxglove is not None:
         host, port = parse_address(opts.foxglove)  # checked free in _resolve
         print(f"foxglove: open {ws_url(host, port)} in Foxglove, or {app_link(host, port)}",

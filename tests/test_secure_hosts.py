@@ -1,0 +1,391 @@
+"""``--secure`` across ``[[hosts]]``: a folder per host with only that host's credentials,
+the routers admitting each other by password, and on the far host's router (the one
+without the supervisor) a stranger can neither connect nor command nor spoof."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from bus.access import FleetIdentities, HostFolders, write_host_folders
+from bus.keys import (
+    command_key,
+    scenario_key,
+    settle_key,
+    start_key,
+    state_key,
+    tick_key,
+)
+from bus.messages import FormationCommand, Pose2D, RobotState, Twist2D, WheelSpeeds
+from bus.session import client_config, router_config, settle
+from fleet_helpers import formation, free_endpoint
+from robots.scenario import load_scenario
+from robots.simulation import simulate
+from supervisor.cli import main
+from supervisor.offline.log_series import load_series
+
+RUN_TIMEOUT_S = 120.0
+"""Bound on one launcher's whole run (a 2 s lockstep run of two hosts takes about 4 s)."""
+
+FORGED = b'{"the": "rogue says"}'
+
+
+def _two_hosts(tmp_path: Path) -> Path:
+    """A chain leader (a) -> f1 (b) -> f2 (a); host b's router connects to host a's."""
+    a, b = free_endpoint(), free_endpoint()
+    path = tmp_path / "hosts.toml"
+    path.write_text(f"""
+name = "hosts"
+duration_s = 2.0
+[[hosts]]
+name = "a"
+listen = "{a}"
+[[hosts]]
+name = "b"
+listen = "{b}"
+connect = ["{a}"]
+[[robots]]
+id = "leader"
+trajectory = {{ kind = "circle", speed_mps = 0.05, radius_m = 0.6 }}
+[[robots]]
+id = "f1"
+leader = "leader"
+host = "b"
+initial_error = {{ ex_m = 0.05, ey_m = -0.03, etheta_deg = 10.0 }}
+[[robots]]
+id = "f2"
+leader = "f1"
+l_m = 0.25
+""", encoding="utf-8")
+    return path
+
+
+def _dictionary(folder: Path) -> dict[str, str]:
+    lines = (folder / "passwords.txt").read_text().splitlines()
+    return dict(line.split(":", 1) for line in lines)
+
+
+def _main(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_secure_init_writes_a_folder_per_host_with_only_that_hosts_credentials(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    scenario = _two_hosts(tmp_path)
+    out = tmp_path / "creds"
+    code, stdout, _ = _main(capsys, "secure", "init", str(scenario), str(out))
+    assert code == 0
+    assert f"--host NAME --secure-dir {out}/NAME" in stdout
+    a, b = out / "a", out / "b"
+    assert sorted(p.name for p in out.iterdir()) == ["a", "b"]
+    assert sorted(p.name for p in a.iterdir()) == sorted([
+        "host.json", "passwords.txt", "router.json5", "launcher.json5", "supervisor.json5",
+        "recorder.json5", "operator.json5", "view.json5", "robot-leader.json5",
+        "robot-f2.json5"])
+    assert sorted(p.name for p in b.iterdir()) == sorted([
+        "host.json", "passwords.txt", "router.json5", "launcher.json5", "robot-f1.json5"])
+    for path in (out, a, b, *a.iterdir(), *b.iterdir()):
+        assert stat.S_IMODE(path.stat().st_mode) == (0o700 if path.is_dir() else 0o600), path
+    assert json.loads((b / "host.json").read_text()) == {"fleet": "hosts", "host": "b"}
+    # Each router admits its own host's processes, and a's also b's router (b dials a).
+    pw_a, pw_b = _dictionary(a), _dictionary(b)
+    assert sorted(pw_a) == sorted(["launcher-a", "supervisor", "recorder", "operator", "view",
+                                   "robot-leader", "robot-f2", "router-b"])
+    assert sorted(pw_b) == ["launcher-b", "robot-f1"]
+    router_a = json.loads((a / "router.json5").read_text())
+    router_b = json.loads((b / "router.json5").read_text())
+    # b's router presents its password to a's; a's dials nobody and holds no password.
+    assert router_b["transport"]["auth"]["usrpwd"] == {
+        "dictionary_file": "passwords.txt", "user": "router-b", "password": pw_a["router-b"]}
+    assert router_a["transport"]["auth"]["usrpwd"] == {"dictionary_file": "passwords.txt"}
+    # The same rules on both routers; a knows b's router by name and id, b knows a's by id.
+    acl_a, acl_b = router_a["access_control"], router_b["access_control"]
+    assert acl_a["rules"] == acl_b["rules"] and acl_a["default_permission"] == "deny"
+    subject = {s["id"]: s for s in acl_a["subjects"]}["router-b"]
+    assert subject == {"id": "router-b", "usernames": ["router-b"], "zids": [router_b["id"]]}
+    assert {s["id"]: s for s in acl_b["subjects"]}["router-a"] == {
+        "id": "router-a", "zids": [router_a["id"]]}
+    robot = json.loads((b / "robot-f1.json5").read_text())
+    assert robot["transport"]["auth"]["usrpwd"] == {"user": "robot-f1",
+                                                    "password": pw_b["robot-f1"]}
+    # A folder that exists is never written into; a fleet of one host needs none.
+    code, _, err = _main(capsys, "secure", "init", str(scenario), str(out))
+    assert code == 2 and "already exists" in err
+    one = tmp_path / "one.toml"
+    one.write_text('name = "one"\n[[robots]]\nid = "leader"\n', encoding="utf-8")
+    code, _, err = _main(capsys, "secure", "init", str(one), str(tmp_path / "x"))
+    assert code == 2 and err.count("\n") == 1 and "no [[hosts]]" in err, err
+
+
+def test_run_with_host_refuses_secure_without_the_hosts_shared_folder_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    scenario = _two_hosts(tmp_path)
+    record = str(tmp_path / "r.mcap")
+    code, _, err = _main(capsys, "run", str(scenario), "--host", "b", "--secure",
+                         "--record", record)
+    assert code == 2 and err.count("\n") == 1, err
+    assert "formation secure init" in err and "--secure-dir OUTDIR/b" in err
+    assert _main(capsys, "secure", "init", str(scenario), str(tmp_path / "creds"))[0] == 0
+    code, _, err = _main(capsys, "run", str(scenario), "--host", "b", "--secure-dir",
+                         str(tmp_path / "creds" / "a"), "--record", record)
+    assert code == 2 and "the folder of host 'a'" in err, err
+    (tmp_path / "creds" / "b").chmod(0o750)
+    code, _, err = _main(capsys, "run", str(scenario), "--host", "b", "--secure-dir",
+                         str(tmp_path / "creds" / "b"), "--record", record)
+    assert code == 2 and "chmod 700" in err, err
+
+
+@pytest.fixture
+def linked_routers(tmp_path: Path) -> Iterator[tuple[Path, FleetIdentities, HostFolders]]:
+    """Host a's and host b's routers from their folders, b's connected to a's."""
+    scenario = _two_hosts(tmp_path)
+    loaded = load_scenario(scenario)
+    ids = FleetIdentities.generate([r.id for r in loaded.robots], hosts=("a", "b"))
+    folders = write_host_folders(tmp_path / "creds", loaded, ids)
+    routers = []
+    try:
+        for host in loaded.hosts:
+            links = [arg for c in host.connect for arg in ("--connect", c)]
+            routers.append(subprocess.Popen(
+                [sys.executable, "-m", "supervisor.cli", "router", "--listen", host.listen,
+                 *links, "--zenoh-config", str(folders.configs[host.name][f"router-{host.name}"])],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        yield scenario, ids, folders
+    finally:
+        for router in routers:
+            router.terminate()
+            router.wait(timeout=10)
+
+
+def _client(endpoint: str, config: Path | None = None, *, user: str | None = None,
+            password: str | None = None, wait: bool = True) -> zenoh.Config:
+    cfg = client_config(endpoint, extra_config=config, wait_for_router=wait)
+    if user is not None:
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user,
+                                                              "password": password}))
+    return cfg
+
+
+def _refusal(cfg: zenoh.Config) -> str | None:
+    """Why a client with ``cfg`` cannot connect; None when it is connected."""
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        return str(exc)
+    with session:
+        return None if session.info.routers_zid() else "no router"
+
+
+@pytest.mark.fleet
+def test_on_the_far_hosts_router_strangers_cannot_connect_nor_link_and_a_robot_says_only_its_state(
+    linked_routers: tuple[Path, FleetIdentities, HostFolders],
+) -> None:
+    scenario, ids, folders = linked_routers
+    hosts = load_scenario(scenario).hosts
+    near, far = hosts[0].listen, hosts[1].listen
+    a, b = folders.configs["a"], folders.configs["b"]
+    fleet = "hosts"
+    heard: list[tuple[str, bytes]] = []
+    command_heard: list[bytes] = []
+    arrived = threading.Event()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        heard.append((str(sample.key_expr), sample.payload.to_bytes()))
+        if str(sample.key_expr) == state_key(fleet, "f1"):
+            arrived.set()
+
+    # The recorder on host a listens to the whole fleet; robot f1 on host b, genuine.
+    with zenoh.open(_client(near, a["recorder"])) as recorder, \
+            zenoh.open(_client(far, b["robot-f1"])) as robot:
+        sub = recorder.declare_subscriber(f"formation/{fleet}/**", on_sample)
+        commands = robot.declare_subscriber(command_key(fleet, "f1"),
+                                            lambda s: command_heard.append(s.payload.to_bytes()))
+        # Strangers at b's router: no password, a wrong one, or the genuine password of a
+        # process of host a (admitted by a's router only): refused at the handshake. Each
+        # waits out its 2 s: they try side by side, and a stranger router tries to link
+        # to a's router meanwhile.
+        strangers = [(None, None), ("robot-f1", "0" * 64),
+                     ("robot-leader", ids.password("robot-leader"))]
+        with ThreadPoolExecutor(len(strangers)) as pool, \
+                zenoh.open(router_config(free_endpoint(), connect=[near])) as stranger_router:
+            refusals = list(pool.map(lambda up: _refusal(_client(
+                far, user=up[0], password=up[1], wait=False)), strangers))
+            # It retried every 50 ms to 1 s for those 2 s: a handshake on loopback takes
+            # milliseconds, so each refused attempt was one a genuine router would pass.
+            assert not stranger_router.info.routers_zid(), "a stranger router linked to a's"
+        for (user, _), why in zip(strangers, refusals, strict=True):
+            assert why is not None and "Unable to connect" in why, (user, why)
+        # The genuine robot may not command, run the clock, publish the scenario, nor say
+        # another robot's state; its own state crosses both routers to host a.
+        spoof = RobotState(
+            robot_id="leader", seq=10**6, stamp_ns=time.time_ns(), sim_time_s=1e6,
+            mode="leading", pose=Pose2D(x_m=5.0, y_m=5.0, theta_rad=1.0),
+            twist=Twist2D(v_mps=0.0, omega_rad_s=0.0),
+            wheels=WheelSpeeds(left_rad_s=0.0, right_rad_s=0.0)).model_dump_json().encode()
+        for key in (command_key(fleet, "f2"), start_key(fleet), tick_key(fleet),
+                    scenario_key(fleet)):
+            robot.put(key, FORGED)
+        robot.put(state_key(fleet, "leader"), spoof)
+        # Sent after the forged ones on the same link: once it is heard at host a, so
+        # would they have been (zenoh keeps one publisher's order on one route).
+        robot.put(state_key(fleet, "f1"), b"own state")
+        assert arrived.wait(30.0), "robot f1's own state never crossed to host a"
+        # The supervisor on host a commands f1 across the link.
+        with zenoh.open(_client(near, a["supervisor"])) as supervisor:
+            command = FormationCommand(seq=0, stamp_ns=time.time_ns(), robot_id="f1",
+                                       start_s=0.0, duration_s=1.0, l_m=0.4, phi_rad=0.0)
+            deadline = time.monotonic() + 30.0
+            while not command_heard:  # b's router learns of f1's subscriber over the link
+                assert time.monotonic() < deadline, "the supervisor's command never reached b"
+                supervisor.put(command_key(fleet, "f1"), command.model_dump_json())
+                settle(supervisor, settle_key(fleet), timeout_s=1.0)
+        sub.undeclare()
+        commands.undeclare()
+    # The recorder heard f1's own state and the supervisor's commands, nothing forged.
+    assert [h for h in heard if h[0] != command_key(fleet, "f1")] == [
+        (state_key(fleet, "f1"), b"own state")]
+    assert {h[1] for h in heard if h[0] == command_key(fleet, "f1")} == {
+        command.model_dump_json().encode()}
+    assert command_heard[0] == command.model_dump_json().encode()
+
+
+def _assert_equals_the_sampled_simulation(scenario: Path, record: Path) -> None:
+    log = load_series(record)
+    trace = simulate(load_scenario(scenario), sampled=True)
+    assert sorted(log.robots) == sorted(trace.robot_ids)
+    for i, rid in enumerate(trace.robot_ids):
+        series = log.robots[rid]
+        # A robot done with its last tick may send its last states again (RELIABILITY.md).
+        seqs, first = np.unique(series.seq, return_index=True)
+        assert seqs.tolist() == list(range(len(trace.time_s))), rid
+        assert np.abs(series.pose[first, :2] - trace.pose[:, i, :2]).max() <= 1e-9, rid
+
+
+class _Rogue(threading.Thread):
+    """While the run lasts: a stranger with the password of the far host's robot but an
+    id of its own (authenticated, matching no subject) puts forged commands and states on
+    the far host's router, and strangers without a right password try to connect."""
+
+    def __init__(self, far: str, folder: Path, run: subprocess.Popen[str]) -> None:
+        super().__init__(daemon=True)
+        self.far, self.folder, self.run_ = far, folder, run
+        self.puts = 0
+        self.refusals: list[str | None] = []
+        self.failure: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            self._attack()
+        except BaseException as exc:  # the test reports it
+            self.failure = exc
+
+    def _attack(self) -> None:
+        config = self.folder / "robot-f1.json5"
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        while not config.exists():  # written before any child starts
+            if self.run_.poll() is not None or time.monotonic() > deadline:
+                return
+            time.sleep(0.01)  # a bounded wait for the launcher to write the folder
+        auth = json.loads(config.read_text())["transport"]["auth"]
+        cfg = _client(self.far)  # waits for the router, as the run's own clients do
+        cfg.insert_json5("id", json.dumps("bad0bad0bad0bad0bad0bad0bad0bad0"))
+        cfg.insert_json5("transport/auth", json.dumps(auth))
+        command = FormationCommand(seq=0, stamp_ns=time.time_ns(), robot_id="f2",
+                                   start_s=0.0, duration_s=0.5, l_m=0.9, phi_rad=1.0)
+        strangers = threading.Thread(target=self._strangers, daemon=True)
+        with zenoh.open(cfg) as rogue:
+            while self.run_.poll() is None:
+                spoof = RobotState(
+                    robot_id="leader", seq=self.puts, stamp_ns=time.time_ns(),
+                    sim_time_s=0.0, mode="leading", pose=Pose2D(x_m=5.0, y_m=5.0, theta_rad=1.0),
+                    twist=Twist2D(v_mps=1.0, omega_rad_s=0.0),
+                    wheels=WheelSpeeds(left_rad_s=0.0, right_rad_s=0.0))
+                rogue.put(command_key("hosts", "f2"), command.model_dump_json())
+                rogue.put(state_key("hosts", "leader"), spoof.model_dump_json())
+                self.puts += 1
+                if self.puts == 10:  # the router is up: strangers without a password try
+                    strangers.start()
+                time.sleep(0.02)  # paced: forgeries all through the run, not a flood
+        strangers.join(timeout=30)
+
+    def _strangers(self) -> None:
+        for user, password in ((None, None), ("robot-f1", "0" * 64)):
+            self.refusals.append(_refusal(_client(self.far, user=user, password=password,
+                                                  wait=False)))
+
+
+@pytest.mark.fleet
+def test_a_secure_rehearsal_of_two_hosts_holds_off_a_rogue_on_the_far_host_and_equals_simulate(
+    tmp_path: Path,
+) -> None:
+    scenario = _two_hosts(tmp_path)
+    far = load_scenario(scenario).hosts[1].listen
+    record = tmp_path / "run.mcap"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "supervisor.cli", "run", str(scenario), "--secure",
+         "--lockstep", "--record", str(record), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rogue = _Rogue(far, tmp_path / "run.secure" / "b", run)
+    rogue.start()
+    try:
+        out, _ = run.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    rogue.join(timeout=30)
+    assert rogue.failure is None, rogue.failure
+    assert run.returncode == 0, out
+    assert "secure: the routers admit only this run's processes" in out
+    assert len(rogue.refusals) == 2 and all(
+        why is not None and "Unable to connect" in why for why in rogue.refusals), rogue.refusals
+    # Forgeries went on from before the robots were up to the end (50 puts are 1 s).
+    assert rogue.puts > 50, rogue.puts
+    # None of the forgeries took: every pose is the sampled simulation's.
+    _assert_equals_the_sampled_simulation(scenario, record)
+    assert not (tmp_path / "run.secure").exists()  # the run's credentials died with it
+
+
+@pytest.mark.fleet
+def test_one_launcher_per_host_shares_the_folders_of_secure_init_and_completes_the_run(
+    tmp_path: Path,
+) -> None:
+    scenario = _two_hosts(tmp_path)
+    creds = tmp_path / "creds"
+    assert formation("secure", "init", str(scenario), str(creds), timeout_s=30).returncode == 0
+    os.rename(creds / "b", tmp_path / "copied-to-b")  # a host's folder works wherever it is
+    launchers = []
+    try:
+        for host, folder in (("a", creds / "a"), ("b", tmp_path / "copied-to-b")):
+            (tmp_path / host).mkdir()
+            launchers.append(subprocess.Popen(
+                [sys.executable, "-m", "supervisor.cli", "run", str(scenario), "--lockstep",
+                 "--host", host, "--secure-dir", str(folder), "--quiet",
+                 "--record", str(tmp_path / host / "run.mcap")],
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+        outs = [p.communicate(timeout=RUN_TIMEOUT_S)[0] for p in launchers]
+    finally:
+        for p in launchers:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert [p.returncode for p in launchers] == [0, 0], outs
+    assert "host 'b': its robots are done" in outs[1]
+    _assert_equals_the_sampled_simulation(scenario, tmp_path / "a" / "run.mcap")
+    assert sorted(p.name for p in (creds / "a").iterdir())  # the shared folder is kept
