@@ -44,6 +44,8 @@ QUICK_ARGS: dict[str, list[str]] = {
     "bench_memory": ["--robots", "5", "--duration-s", "3"],
     "bench_view": ["--robots", "10", "--duration-s", "5"],
     "bench_soak": ["--robots", "3", "--duration-s", "40", "--warmup-s", "10"],
+    "bench_hosts": ["--duration-s", "3", "--rounds", "1"],
+    "bench_wire": ["--paced", "1000", "--burst", "10000"],
 }
 """Small sizes per script for ``--quick``; a script not listed runs with its defaults."""
 
