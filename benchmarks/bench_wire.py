@@ -311,15 +311,18 @@ def _model(args: argparse.Namespace, wire: _Case, per_in_us: float, per_delivery
           "their router's share)")
     fleet = 1000
     hosts = math.ceil(fleet / host_robots)
-    recorders = max(hosts, math.ceil(fleet / recorder_robots))
-    # The supervisor's host takes every state in (the supervisor watches all of them):
-    # its router forwards 1,000 robots' states to the supervisor (and the recorder there).
-    sup_router_us_s = fleet * RATE_HZ * (per_in_us + 2 * per_delivery_us)
-    into_supervisor_mbps = fleet * RATE_HZ * net_b * 8 / 1e6
-    print(f"  1,000 robots: {hosts} hosts of {cores} cores, {hosts} routers (one a host), "
-          f"{recorders} recorders (one a host: record = \"per-host\"), "
-          f"{into_supervisor_mbps:.0f} Mbit/s into the supervisor's host; its router spends "
-          f"{sup_router_us_s / 1e6:.2f} cores on the states it takes in for the supervisor")
+    recorders = math.ceil(fleet / recorder_robots)
+    # The supervisor's host takes every state in (the supervisor watches all of them, and
+    # a single recorder would too): over the routers' links, where they come batched.
+    states_s = fleet * RATE_HZ
+    into_supervisor_mbps = states_s * net_b * 8 / 1e6
+    print(f"  1,000 robots: {hosts} hosts of {cores} cores and {hosts} routers (one a host); "
+          f"{states_s:,.0f} states/s to record, {recorders} recorders' worth: one a host "
+          f"(record = \"per-host\") covers it, one for all does not; "
+          f"{into_supervisor_mbps:.0f} Mbit/s into the supervisor's host, whose router "
+          f"forwards them to the supervisor with {states_s * batched_us / 1e6:.2f} cores "
+          f"batched (up to {states_s * (per_in_us + 2 * per_delivery_us) / 1e6:.2f} if each "
+          "came alone)")
 
 
 def main() -> int:
