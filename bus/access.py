@@ -325,6 +325,9 @@ class HostSide:
     robots: tuple[str, ...]
     runs_supervisor: bool
     links: dict[str, bool]
+    dialled_by: frozenset[str] = frozenset()
+    """The hosts whose routers may connect to this one: their users are in its
+    dictionary (a router both dials and is dialled by is known by id in ``links``)."""
 
 
 def _reached(endpoint: str) -> set[str]:
@@ -357,7 +360,7 @@ def host_sides(scenario: Scenario) -> list[HostSide]:
         links.update({o.name: True for o in hosts
                       if h.name in dials[o.name] and o.name not in links})
         sides.append(HostSide(h.name, tuple(scenario.robots_on(h.name)), h.name == sup,
-                              links))
+                              links, frozenset(o.name for o in hosts if h.name in dials[o.name])))
     return sides
 
 
@@ -374,7 +377,7 @@ def _write_host_folder(folder: SecureFolder, fleet: str, side: HostSide,
                        ids: FleetIdentities, extra: dict[str, Any]) -> dict[str, Path]:
     users = _host_processes(side)
     admitted = list(users.values())
-    admitted += [f"router-{h}" for h, dials_here in side.links.items() if dials_here]
+    admitted += [f"router-{h}" for h in sorted(side.dialled_by)]
     folder.write(HOST_MANIFEST, json.dumps({"fleet": fleet, "host": side.name}) + "\n")
     folder.write(PASSWORDS_FILE, "".join(f"{u}:{ids.password(u)}\n" for u in admitted))
     name = f"router-{side.name}"

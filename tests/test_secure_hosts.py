@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from bus.access import FleetIdentities, HostFolders, write_host_folders
+from bus.access import FleetIdentities, HostFolders, host_sides, write_host_folders
 from bus.keys import (
     command_key,
     scenario_key,
@@ -130,6 +130,36 @@ def test_secure_init_writes_a_folder_per_host_with_only_that_hosts_credentials(
     one.write_text('name = "one"\n[[robots]]\nid = "leader"\n', encoding="utf-8")
     code, _, err = _main(capsys, "secure", "init", str(one), str(tmp_path / "x"))
     assert code == 2 and err.count("\n") == 1 and "no [[hosts]]" in err, err
+
+
+@pytest.mark.parametrize(("hosts", "links", "dialled_by"), [
+    # Rehearsal endpoints name each other: a chain c -> b -> a; a and c are not linked.
+    ('[[hosts]]\nname = "a"\nlisten = "tcp/127.0.0.1:7447"\n'
+     '[[hosts]]\nname = "b"\nlisten = "tcp/127.0.0.1:7448"\nconnect = ["tcp/127.0.0.1:7447"]\n'
+     '[[hosts]]\nname = "c"\nlisten = "tcp/127.0.0.1:7449"\nconnect = ["tcp/127.0.0.1:7448"]\n',
+     {"a": {"b": True}, "b": {"a": False, "c": True}, "c": {"b": False}},
+     {"a": {"b"}, "b": {"c"}, "c": set()}),
+    # A deployment's addresses name no listen endpoint: b may dial a or c, so it knows
+    # both by id and both admit it by password; a wildcard listen is dialled on loopback,
+    # and c's endpoint is where a and b both listen (one port, two machines): c knows
+    # both by id (which also admits b's dial, its password checked at the handshake).
+    ('[[hosts]]\nname = "a"\nlisten = "tcp/0.0.0.0:7447"\n'
+     '[[hosts]]\nname = "b"\nlisten = "tcp/0.0.0.0:7447"\nconnect = ["tcp/host-a:7447"]\n'
+     '[[hosts]]\nname = "c"\nlisten = "tcp/0.0.0.0:7448"\nconnect = ["tcp/127.0.0.1:7447"]\n',
+     {"a": {"b": True, "c": True}, "b": {"a": False, "c": False},
+      "c": {"a": False, "b": False}},
+     {"a": {"b", "c"}, "b": {"c"}, "c": {"b"}}),
+])
+def test_each_router_admits_the_routers_that_dial_it_by_password_and_knows_those_it_dials_by_id(
+    tmp_path: Path, hosts: str, links: dict[str, dict[str, bool]],
+    dialled_by: dict[str, set[str]],
+) -> None:
+    path = tmp_path / "f.toml"
+    path.write_text(f'name = "f"\n{hosts}[[robots]]\nid = "leader"\n', encoding="utf-8")
+    sides = host_sides(load_scenario(path))
+    assert {side.name: side.links for side in sides} == links
+    # Every router that may dial a host is in that host's dictionary.
+    assert {side.name: set(side.dialled_by) for side in sides} == dialled_by
 
 
 def test_run_with_host_refuses_secure_without_the_hosts_shared_folder_in_one_line(
@@ -286,6 +316,8 @@ class _Rogue(threading.Thread):
         super().__init__(daemon=True)
         self.far, self.folder, self.run_ = far, folder, run
         self.puts = 0
+        self.first_put_ns = self.last_put_ns = 0
+        """Wall-clock instants of its first and last forgeries (as states are stamped)."""
         self.refusals: list[str | None] = []
         self.failure: BaseException | None = None
 
@@ -318,6 +350,8 @@ class _Rogue(threading.Thread):
                     wheels=WheelSpeeds(left_rad_s=0.0, right_rad_s=0.0))
                 rogue.put(command_key("hosts", "f2"), command.model_dump_json())
                 rogue.put(state_key("hosts", "leader"), spoof.model_dump_json())
+                self.last_put_ns = time.time_ns()
+                self.first_put_ns = self.first_put_ns or self.last_put_ns
                 self.puts += 1
                 if self.puts == 10:  # the router is up: strangers without a password try
                     strangers.start()
@@ -355,9 +389,10 @@ def test_a_secure_rehearsal_of_two_hosts_holds_off_a_rogue_on_the_far_host_and_e
     assert "secure: the routers admit only this run's processes" in out
     assert len(rogue.refusals) == 2 and all(
         why is not None and "Unable to connect" in why for why in rogue.refusals), rogue.refusals
-    # Forgeries went on from before the robots were up to the end (50 puts are 1 s).
-    assert rogue.puts > 50, rogue.puts
-    # None of the forgeries took: every pose is the sampled simulation's.
+    # Forgeries went on from before the first state to after the last, and none took:
+    # every pose is the sampled simulation's.
+    stamps = np.concatenate([s.stamp_ns for s in load_series(record).robots.values()])
+    assert rogue.first_put_ns < stamps.min() and rogue.last_put_ns > stamps.max()
     _assert_equals_the_sampled_simulation(scenario, record)
     assert not (tmp_path / "run.secure").exists()  # the run's credentials died with it
 
