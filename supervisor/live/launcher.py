@@ -807,9 +807,10 @@ def _check_secure_dir(opts: LaunchOptions, secure: bool) -> None:
         raise LaunchError(f"--secure-dir {opts.secure_dir}: one host's folder, for --host "
                           "NAME; a rehearsal of every host writes its own folders")
     if secure and opts.host is not None and opts.secure_dir is None:
-        raise LaunchError(f"--secure with --host {opts.host}: the hosts' launchers must share "
-                          f"the run's credentials: write them once with formation secure init "
-                          f"FLEET.toml OUTDIR, then give --secure-dir OUTDIR/{opts.host}")
+        raise LaunchError(f"--host {opts.host} of a secure run (--secure, or secure = true in "
+                          "the scenario): the hosts' launchers must share the run's "
+                          "credentials: write them once with formation secure init FLEET.toml "
+                          f"OUTDIR, then give --secure-dir OUTDIR/{opts.host}")
     if opts.secure_dir is not None and opts.zenoh_config is not None:
         raise LaunchError("--zenoh-config with --secure-dir: the folder's configs already "
                           "hold the TLS settings given to formation secure init")
