@@ -40,6 +40,11 @@ RUN_TIMEOUT_S = 120.0
 """Bound on one launcher's whole run (a 2 s lockstep run of two hosts takes about 4 s)."""
 
 FORGED = b'{"the": "rogue says"}'
+SECURE_RUN_S = 60.0
+"""Sim time of the rehearsal a rogue attacks: lockstep runs 3 robots at about 1,700 ticks
+a second here, so 3,000 ticks last long enough that most run after the rogue is connected
+(it connects as the far host's router comes up, with the robots; a 2 s run was over
+within 0.2 s of their start)."""
 
 
 def _two_hosts(tmp_path: Path) -> Path:
@@ -295,9 +300,10 @@ def test_on_the_far_hosts_router_strangers_cannot_connect_nor_link_and_a_robot_s
     assert command_heard[0] == command.model_dump_json().encode()
 
 
-def _assert_equals_the_sampled_simulation(scenario: Path, record: Path) -> None:
+def _assert_equals_the_sampled_simulation(scenario: Path, record: Path,
+                                          duration_s: float | None = None) -> None:
     log = load_series(record)
-    trace = simulate(load_scenario(scenario), sampled=True)
+    trace = simulate(load_scenario(scenario), sampled=True, duration_s=duration_s)
     assert sorted(log.robots) == sorted(trace.robot_ids)
     for i, rid in enumerate(trace.robot_ids):
         series = log.robots[rid]
@@ -330,11 +336,14 @@ class _Rogue(threading.Thread):
     def _attack(self) -> None:
         config = self.folder / "robot-f1.json5"
         deadline = time.monotonic() + RUN_TIMEOUT_S
-        while not config.exists():  # written before any child starts
-            if self.run_.poll() is not None or time.monotonic() > deadline:
-                return
-            time.sleep(0.01)  # a bounded wait for the launcher to write the folder
-        auth = json.loads(config.read_text())["transport"]["auth"]
+        auth = None
+        while auth is None:  # written before any child starts (created, then filled)
+            try:
+                auth = json.loads(config.read_text())["transport"]["auth"]
+            except (OSError, ValueError):
+                if self.run_.poll() is not None or time.monotonic() > deadline:
+                    return
+                time.sleep(0.01)  # a bounded wait for the launcher to write the folder
         cfg = _client(self.far)  # waits for the router, as the run's own clients do
         cfg.insert_json5("id", json.dumps("bad0bad0bad0bad0bad0bad0bad0bad0"))
         cfg.insert_json5("transport/auth", json.dumps(auth))
@@ -373,7 +382,7 @@ def test_a_secure_rehearsal_of_two_hosts_holds_off_a_rogue_on_the_far_host_and_e
     record = tmp_path / "run.mcap"
     run = subprocess.Popen(
         [sys.executable, "-m", "supervisor.cli", "run", str(scenario), "--secure",
-         "--lockstep", "--record", str(record), "--quiet"],
+         "--lockstep", "--duration-s", str(SECURE_RUN_S), "--record", str(record), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rogue = _Rogue(far, tmp_path / "run.secure" / "b", run)
     rogue.start()
@@ -389,11 +398,13 @@ def test_a_secure_rehearsal_of_two_hosts_holds_off_a_rogue_on_the_far_host_and_e
     assert "secure: the routers admit only this run's processes" in out
     assert len(rogue.refusals) == 2 and all(
         why is not None and "Unable to connect" in why for why in rogue.refusals), rogue.refusals
-    # Forgeries went on from before the first state to after the last, and none took:
-    # every pose is the sampled simulation's.
+    # Forgeries went on over most of the run (the rogue connects as soon as b's router
+    # is up, the robots start after it) to after its last state, and none took: every
+    # pose is the sampled simulation's.
     stamps = np.concatenate([s.stamp_ns for s in load_series(record).robots.values()])
-    assert rogue.first_put_ns < stamps.min() and rogue.last_put_ns > stamps.max()
-    _assert_equals_the_sampled_simulation(scenario, record)
+    assert rogue.last_put_ns > stamps.max()
+    assert np.mean(stamps > rogue.first_put_ns) >= 0.8, (rogue.first_put_ns, stamps.min())
+    _assert_equals_the_sampled_simulation(scenario, record, duration_s=SECURE_RUN_S)
     assert not (tmp_path / "run.secure").exists()  # the run's credentials died with it
 
 
