@@ -5,8 +5,10 @@ Run: ``python -m benchmarks.bench_lockstep [--robots 2,10,50] [--ticks 500]``.
 
 Each case writes ``benchmarks.fleets.wedge_fleet_toml(n, ticks / 50 Hz)`` to a temporary
 file and runs the real launcher on a free loopback port. The rate is taken from the
-recording: (ticks - 1) over the log-time span of the ``clock/tick`` messages, so start-up
-is excluded; start-up is reported apart (launch to first tick). The baseline is
+recording: (ticks - 1) over the log-time span from the last state of tick 0 to the last
+of the final tick (the clock hands ticks out in batches, so its tick messages do not
+count ticks), so start-up is excluded; start-up is reported apart (launch to tick 0
+done). The baseline is
 ``robots.simulation.simulate(scenario, sampled=True)`` in this process, the computation
 lockstep must reproduce (best of 3). Targets (issue 7): 2 robots >= 1000 ticks/s, 50 robots >= 50.
 
@@ -16,6 +18,7 @@ The process helpers (``run_formation``, ``CpuSamples``, ...) are in ``benchmarks
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
@@ -74,21 +77,23 @@ def _lockstep_case(robots: int, ticks: int, tmp: Path, timeout_s: float) -> _Cas
     if result.returncode != 0:
         raise RuntimeError(f"{robots} robots: formation run exited {result.returncode}:\n"
                            f"{result.output[-3000:]}")
-    tick_ns: list[int] = []
+    # The clock hands out ticks in batches (one tick message for several ticks), so the
+    # ticks are counted from the states: tick k is done when the last state of seq k came.
+    done_ns: dict[int, int] = {}
     states = 0
     for msg in LogReader(record).messages():
         info = parse_key(msg.topic)
-        if info is None:
+        if info is None or info.kind != "state":
             continue
-        if info.kind == "tick":
-            tick_ns.append(msg.log_time_ns)
-        elif info.kind == "state":
-            states += 1
-    if len(tick_ns) < 2:
-        raise RuntimeError(f"{robots} robots: {len(tick_ns)} ticks recorded")
-    span_s = (max(tick_ns) - min(tick_ns)) / 1e9
-    wall_s, by_role = cpu.window(min(tick_ns), max(tick_ns))
-    ticks_in_window = wall_s / span_s * (len(tick_ns) - 1) if span_s > 0 else 0.0
+        states += 1
+        seq = json.loads(msg.data)["seq"]
+        done_ns[seq] = max(done_ns.get(seq, 0), msg.log_time_ns)
+    if len(done_ns) < 2:
+        raise RuntimeError(f"{robots} robots: {len(done_ns)} ticks recorded")
+    first_ns, last_ns = done_ns[min(done_ns)], done_ns[max(done_ns)]
+    span_s = (last_ns - first_ns) / 1e9
+    wall_s, by_role = cpu.window(first_ns, last_ns)
+    ticks_in_window = wall_s / span_s * (len(done_ns) - 1) if span_s > 0 else 0.0
     cpu_ms = {role: 1000 * c / ticks_in_window for role, c in by_role.items()
               if ticks_in_window > 0}
     scenario = wedge_fleet(robots, duration_s)
@@ -98,8 +103,8 @@ def _lockstep_case(robots: int, ticks: int, tmp: Path, timeout_s: float) -> _Cas
         simulate(scenario, sampled=True)
         sim_s = min(sim_s, time.perf_counter() - t0)
     return _Case(
-        robots=robots, ticks=len(tick_ns), ticks_per_s=(len(tick_ns) - 1) / span_s,
-        startup_s=(min(tick_ns) - result.launched_ns) / 1e9,
+        robots=robots, ticks=len(done_ns), ticks_per_s=(len(done_ns) - 1) / span_s,
+        startup_s=(first_ns - result.launched_ns) / 1e9,
         alive_after_s=result.alive_after_s, states=states,
         sim_ticks_per_s=(scenario.tick_count() + 1) / sim_s, cpu_ms_per_tick=cpu_ms,
     )

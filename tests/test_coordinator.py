@@ -14,6 +14,8 @@ from supervisor.live.coordinator import (
     _alive_role,
     _resume_robot,
     formation_commands,
+    lockstep_batch,
+    lockstep_release,
     requested_change,
 )
 from supervisor.live.validation import FollowerChange, PlannedChange, ShapeChange
@@ -73,3 +75,36 @@ def test_an_alive_key_gives_its_role_and_any_other_key_none(key: str, role: str 
 def test_a_resume_key_gives_its_robot_and_any_other_key_none() -> None:
     assert _resume_robot(resume_key("fleet", "f1")) == "f1"
     assert _resume_robot(state_key("fleet", "f1")) is None
+
+
+def _released_ticks(ticks: int, window: int) -> list[int]:
+    """The ticks the clock hands out, one message each, when every tick is answered in
+    turn (``done`` from -1 to ``ticks``)."""
+    released, sent = -1, []
+    for done in range(-1, ticks + 1):
+        upto = lockstep_release(done, released, ticks, window, lockstep_batch(window))
+        if upto is not None:
+            assert upto > released
+            sent.append(upto)
+            released = upto
+        # Robots must always hold a tick beyond the last one answered, else the run stops.
+        assert released > done or done == ticks
+        assert released <= done + window
+    return sent
+
+
+@pytest.mark.parametrize(("ticks", "window", "sent"), [
+    (50, 16, [15, 23, 31, 39, 47, 50]),
+    (5, 16, [5]),
+    (16, 16, [15, 16]),
+    (4, 1, [0, 1, 2, 3, 4]),
+    (10, 3, [2, 3, 4, 5, 6, 7, 8, 9, 10]),
+])
+def test_the_clock_hands_out_ticks_in_batches_of_half_its_window_and_always_the_last(
+        ticks: int, window: int, sent: list[int]) -> None:
+    assert _released_ticks(ticks, window) == sent
+
+
+def test_a_tick_already_handed_out_is_not_handed_out_again() -> None:
+    assert lockstep_release(3, 19, 100, 16, 8) is None
+    assert lockstep_release(-1, 15, 100, 16, 8) is None

@@ -75,6 +75,8 @@ __all__ = [
     "START_DELAY_S",
     "Supervisor",
     "formation_commands",
+    "lockstep_batch",
+    "lockstep_release",
     "requested_change",
     "run_supervisor",
 ]
@@ -93,6 +95,11 @@ router restart may have lost it, or the states that answered it. A robot takes a
 has done as the word to send its last states again (``robots.node.lockstep``)."""
 _STATE_RING_CAPACITY = 8192
 """Real time: states the supervisor keeps between two turns of its loop (oldest go first)."""
+_LOCKSTEP_POLL_S = 0.002
+"""Lockstep: how often the clock takes the states that arrived (each tick's answers)."""
+_LOCKSTEP_CHECK_S = 0.05
+"""Lockstep: how often the clock, waiting for a tick's answers, checks its link, the
+members gone, its deadline and whether to send its tick again."""
 _GONE_GRACE_S = 0.2
 """A token that went is gone once this passed with the router still there (zenoh may drop
 every token a moment before its session reports the router lost)."""
@@ -634,38 +641,58 @@ class Supervisor:
         return max(1, min(LOCKSTEP_WINDOW_TICKS, lead_ticks - 1))
 
     def run_lockstep(self) -> int:
-        tick_s = 1.0 / self.scenario.control_rate_hz
+        """Hand out ticks as the fleet answers them: every tick up to ``done + window`` may
+        go once every robot has answered tick ``done``, in batches of
+        ``lockstep_batch(window)`` ticks per tick message (a tick message is the word for
+        every tick up to it, so each robot hears from the clock once a batch, not once a
+        tick)."""
         window = self.lockstep_window()
+        batch = lockstep_batch(window)
         everyone = len(self.robot_ids)
+        tick_s = 1.0 / self.scenario.control_rate_hz
         latest: bytes | None = None  # the last tick message sent
-        for k in range(self.ticks + 1 + window):
-            done = k - window  # every robot must have answered this tick before we go on
+        released = -1  # the last tick handed out
+        sent = 0  # tick messages so far (their seq)
+        self._pull_states()
+        for done in range(-1, self.ticks + 1):
             if done >= 0 and not self._await_tick(done, everyone, latest):
                 return 0 if self.shutdown.requested else 1
-            if k > self.ticks:
+            upto = lockstep_release(done, released, self.ticks, window, batch)
+            if upto is None:
                 continue
-            self._lockstep_tick = k
-            self._send_due_commands(k * tick_s)
-            latest = TickMessage(seq=k, stamp_ns=time.time_ns(), tick=k).model_dump_json().encode()
+            self._send_due_commands(upto * tick_s)
+            self._lockstep_tick = upto
+            latest = TickMessage(seq=sent, stamp_ns=time.time_ns(),
+                                 tick=upto).model_dump_json().encode()
+            sent += 1
             self._put(tick_key(self.fleet), latest)
+            released = upto
         return 0
 
     def _await_tick(self, done: int, everyone: int, latest: bytes | None) -> bool:
-        """Wait until every robot answered tick ``done``; False on shutdown or when one did
-        not within ``LOCKSTEP_TICK_TIMEOUT_S`` with the router there. While the router is
-        gone the clock waits; after ``LOCKSTEP_RESEND_S`` without an answer it sends its
-        latest tick again (a tick is the word for every tick up to it)."""
+        """Wait until every robot answered tick ``done``, taking states from the ring as
+        they come; False on shutdown or when one did not within
+        ``LOCKSTEP_TICK_TIMEOUT_S`` with the router there. While the router is gone the
+        clock waits; after ``LOCKSTEP_RESEND_S`` without an answer it sends its latest
+        tick again (a tick is the word for every tick up to it)."""
         deadline = time.monotonic() + LOCKSTEP_TICK_TIMEOUT_S
         resend_at = time.monotonic() + LOCKSTEP_RESEND_S
+        check_at = time.monotonic() + _LOCKSTEP_CHECK_S
         while True:
+            self._drain_states()
             with self.known.changed:
                 if len(self.known.answered.get(done, ())) >= everyone:
                     self.known.answered.pop(done, None)
                     self.known.first_open_tick = done + 1
                     return True
-                self.known.changed.wait(0.05)
-            if self.shutdown.requested:
+            # Polling the ring wakes this thread far fewer times than a callback per
+            # state would (every robot answers every tick); the window of ticks handed
+            # out ahead hides the poll's delay.
+            if self.shutdown.wait(_LOCKSTEP_POLL_S):
                 return False
+            if time.monotonic() < check_at:
+                continue
+            check_at = time.monotonic() + _LOCKSTEP_CHECK_S
             self.confirm_departures()
             if not self.check_link():
                 away_from = time.monotonic()
@@ -684,6 +711,25 @@ class Supervisor:
             if latest is not None and now >= resend_at:
                 self._put(tick_key(self.fleet), latest)
                 resend_at = now + LOCKSTEP_RESEND_S
+
+
+def lockstep_batch(window: int) -> int:
+    """Ticks handed out by one tick message when the clock may run ``window`` ticks ahead
+    of the slowest robot: half the window, so robots never wait for the clock while
+    they have ticks in hand."""
+    return max(1, window // 2)
+
+
+def lockstep_release(done: int, released: int, ticks: int, window: int, batch: int
+                     ) -> int | None:
+    """The tick to hand out once every robot has answered tick ``done`` (-1: none yet),
+    ticks up to ``released`` having been handed out (-1: none): ``done + window`` (at
+    most the last tick, ``ticks``) when that is at least ``batch`` past ``released`` or is
+    the last tick; None when it is not yet worth a message."""
+    upto = min(ticks, done + window)
+    if upto <= released:
+        return None
+    return upto if upto - released >= batch or upto == ticks else None
 
 
 def run_supervisor(
