@@ -234,10 +234,10 @@ class Supervisor:
             stack.enter_context(session.declare_queryable(request_key(fleet), self._on_request))
             stack.enter_context(session.declare_queryable(status_key(fleet), self._on_status))
             stack.enter_context(session.declare_queryable(resume_pattern(fleet), self._on_resume))
-            # States arrive through a callback until a real-time run starts; then the loop,
-            # which wakes every 10 ms anyway, takes them from a ring channel in batches,
-            # which spares a thread wake-up per state (lockstep keeps the callback: it is
-            # the clock). The callback subscription has a stack of its own to end it early.
+            # States arrive through a callback until the run starts; then the loop (the
+            # real-time one wakes every 10 ms anyway, the lockstep clock polls every 2 ms)
+            # takes them from a ring channel in batches, which spares a thread wake-up per
+            # state. The callback subscription has a stack of its own to end it early.
             self._state_callback = stack.enter_context(ExitStack())
             self._state_callback.enter_context(
                 session.declare_subscriber(state_pattern(fleet), self._on_state))
