@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import re
 import signal
 import subprocess
@@ -17,8 +18,9 @@ from mcap.reader import make_reader
 
 from fleet_helpers import formation, free_endpoint, processes_mentioning
 from robots.fleet import build_fleet, tick_phases
-from robots.scenario import load_scenario
+from robots.scenario import LOCKSTEP_WINDOW_TICKS, load_scenario
 from robots.simulation import simulate
+from supervisor.live.coordinator import COMMAND_LEAD_S, lockstep_batch, lockstep_release
 from supervisor.offline.log_series import load_series
 
 pytestmark = pytest.mark.fleet
@@ -150,6 +152,24 @@ def test_a_lockstep_run_equals_the_sampled_simulation_at_every_tick(
     if "commands" in toml:
         f1 = log.robots["f1"]
         assert f1.reference[:, 0].max() == pytest.approx(0.4)  # the scheduled change ran
+    # The clock hands ticks out in batches, one message each, numbered from 0 (a message
+    # sent again after a silence keeps its seq).
+    with record.open("rb") as f:
+        sent = {json.loads(m.data)["seq"]: json.loads(m.data)["tick"]
+                for _, ch, m in make_reader(f).iter_messages() if ch.topic.endswith("/clock/tick")}
+    assert sorted(sent) == list(range(len(sent)))
+    rate_hz = load_scenario(scenario_path).control_rate_hz
+    window = max(1, min(LOCKSTEP_WINDOW_TICKS, int(COMMAND_LEAD_S * rate_hz) - 1))
+    last = len(trace.time_s) - 1
+    expected: list[int] = []
+    released = -1
+    for done in range(-1, last + 1):
+        if (upto := lockstep_release(done, released, last, window,
+                                     lockstep_batch(window))) is not None:
+            expected.append(upto)
+            released = upto
+    assert [sent[seq] for seq in sorted(sent)] == expected
+    assert len(expected) < last / 4
 
 
 def test_ten_robots_run_end_to_end_and_leave_no_process(
