@@ -2,7 +2,8 @@
 
 A test that starts a process or opens a zenoh session must be marked
 ``@pytest.mark.fleet``, so that ``pytest -m "not fleet"`` runs the pure tests alone. An
-unmarked test that tries either fails at once, naming the marker.
+unmarked test that tries either fails at once, naming the marker. Fleet tests run one at
+a time on one pytest-xdist worker; the pure tests run beside them on the other.
 """
 
 from __future__ import annotations
@@ -35,6 +36,16 @@ def _guarded(item: pytest.Item) -> ExitStack:
         stack.enter_context(mock.patch.object(zenoh, "open", _refuse))
         stack.enter_context(mock.patch.object(subprocess.Popen, "__init__", _refuse))
     return stack
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every fleet test in one group, which pytest-xdist's ``loadgroup`` runs on one
+    worker, one test at a time: two fleets at once on two cores would each starve the
+    other (their timing bounds are for one fleet on a loaded machine)."""
+    for item in items:
+        if item.get_closest_marker("fleet") is not None:
+            item.add_marker(pytest.mark.xdist_group("fleet"))
 
 
 @pytest.hookimpl(wrapper=True)
