@@ -24,7 +24,11 @@ clients: a router that connects to another host's router presents its own user n
 (``router-<host>``) and password, which the other's dictionary admits and whose subject
 may carry all of the fleet's traffic across the link; the connected-to router is known
 to the one that dialled it by its zenoh id only (zenoh's user/password authentication
-proves the opener's identity, not the listener's).
+proves the opener's identity, not the listener's). With ``record = "per-host"`` each
+host's recorder has an identity of its own (``recorder-<host>``) in its host's folder,
+with the recorder's rights. Each host's launcher may also ask every router's admin space
+for its entry (``@/*/router``, across the links too): how it counts the hosts it reaches,
+to tell its host cut off from the supervisor gone.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ from robots.errors import FormationError
 from robots.scenario import Scenario
 
 __all__ = [
+    "ADMIN_ROUTERS",
     "HOST_MANIFEST",
     "ROUTER_CONFIG",
     "AccessError",
@@ -68,8 +73,13 @@ PASSWORDS_FILE = "passwords.txt"
 HOST_MANIFEST = "host.json"
 """In a host's folder: which fleet and host it is for (``{"fleet": ..., "host": ...}``)."""
 
-SUPERVISOR_SIDE = ("supervisor", "recorder", "operator", "view")
-"""The processes that run beside the supervisor, on its host."""
+SUPERVISOR_SIDE = ("supervisor", "operator", "view")
+"""The processes that run beside the supervisor, on its host (and the one recorder of a
+run recorded by one)."""
+
+ADMIN_ROUTERS = "@/*/router"
+"""Every reachable router's admin-space entry: what a host's launcher asks to count the
+routers it reaches (``bus.session.router_config`` opens the admin space to reading)."""
 
 _MEMBER_MESSAGES = ["declare_subscriber", "liveliness_token", "declare_liveliness_subscriber",
                     "liveliness_query"]
@@ -98,14 +108,18 @@ class FleetIdentities:
     """Across ``[[hosts]]``: each host's router (user ``router-<host>``), by host name."""
     launchers: dict[str, str] = field(default_factory=dict)
     """Across ``[[hosts]]``: each host's launcher (user ``launcher-<host>``), by host."""
+    recorders: dict[str, str] = field(default_factory=dict)
+    """With ``record = "per-host"``: each host's recorder (user ``recorder-<host>``), by
+    host."""
     secret: str = field(default_factory=lambda: secrets.token_hex(32), repr=False)
 
     @classmethod
     def generate(cls, robot_ids: list[str], nonce: str | None = None,
-                 hosts: tuple[str, ...] = ()) -> FleetIdentities:
-        """Fresh ids for one run (and a router and launcher for each of ``hosts``); the
-        same ``nonce`` gives the same ids. The passwords are always fresh: no nonce
-        reproduces them."""
+                 hosts: tuple[str, ...] = (), recorder_hosts: tuple[str, ...] = ()
+                 ) -> FleetIdentities:
+        """Fresh ids for one run (and a router and launcher for each of ``hosts``, a
+        recorder for each of ``recorder_hosts``); the same ``nonce`` gives the same ids.
+        The passwords are always fresh: no nonce reproduces them."""
         seed = nonce if nonce is not None else secrets.token_hex(16)
 
         def zid(name: str) -> str:
@@ -115,7 +129,16 @@ class FleetIdentities:
         return cls(zid("supervisor"), zid("recorder"), zid("launcher"), zid("operator"),
                    {r: zid(f"robot/{r}") for r in robot_ids}, view=zid("view"),
                    routers={h: zid(f"router/{h}") for h in hosts},
-                   launchers={h: zid(f"launcher/{h}") for h in hosts})
+                   launchers={h: zid(f"launcher/{h}") for h in hosts},
+                   recorders={h: zid(f"recorder/{h}") for h in recorder_hosts})
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario) -> FleetIdentities:
+        """Fresh ids for a run of ``scenario``: its robots, and across ``[[hosts]]`` a
+        router and launcher per host and, recorded ``per-host``, a recorder per host."""
+        hosts = tuple(scenario.host_names())
+        return cls.generate([r.id for r in scenario.robots], hosts=hosts,
+                            recorder_hosts=hosts if scenario.record == "per-host" else ())
 
     def by_process(self) -> dict[str, str]:
         """Process name (``supervisor``, ``recorder``, ``launcher``, ``operator``,
@@ -129,12 +152,12 @@ class FleetIdentities:
 
     def zid_of(self, user: str) -> str:
         """The zenoh id of ``user`` (a process name of ``by_process``, or
-        ``router-<host>`` or ``launcher-<host>`` across hosts)."""
+        ``router-<host>``, ``launcher-<host>`` or ``recorder-<host>`` across hosts)."""
         kind, _, host = user.partition("-")
-        if kind == "router" and host in self.routers:
-            return self.routers[host]
-        if kind == "launcher" and host in self.launchers:
-            return self.launchers[host]
+        by_host = {"router": self.routers, "launcher": self.launchers,
+                   "recorder": self.recorders}.get(kind, {})
+        if host in by_host:
+            return by_host[host]
         return self.by_process()[user]
 
     def password(self, process_name: str) -> str:
@@ -160,7 +183,10 @@ def access_control(fleet: str, ids: FleetIdentities,
     the other hosts' routers linked to this one: True for one that connects here (known
     by its user name and id together, as a client is), False for one this router
     connects to (known by its id: it presents no password to the router that dials it).
-    Every host's launcher has a subject of its own."""
+    Every host's launcher and, recorded per host, every host's recorder has a subject of
+    its own; a host's launcher (``launcher-<host>``, no other process) may ask the
+    routers' admin space for their entries (``ADMIN_ROUTERS``), and a linked router
+    carries that question and its answers."""
     base = f"{ROOT}/{fleet}"
     rules = [
         _rule("member", ["ingress"], _MEMBER_MESSAGES, [f"{base}/**"]),
@@ -173,11 +199,22 @@ def access_control(fleet: str, ids: FleetIdentities,
         _rule("operator-asks", ["ingress"], ["query"],
               [f"{base}/supervisor/request", f"{base}/supervisor/status"]),
         _rule("launcher-asks", ["ingress"], ["query"], [f"{base}/supervisor/status"]),
+        _rule("launcher-counts-routers", ["ingress"], ["query"], [ADMIN_ROUTERS]),
+        _rule("routers-answer-launcher", ["egress"], ["reply"], [ADMIN_ROUTERS]),
     ]
+    host_launcher_rules = ["member", "deliver", "launcher-asks", "launcher-counts-routers",
+                           "routers-answer-launcher"]
     if links:
         # A linked router carries whatever the other host's router admitted from its own
-        # clients (the same rules there), in both directions.
+        # clients (the same rules there), in both directions, and a launcher's question
+        # to the routers' admin space with their answers.
         rules.append(_rule("router-link", ["ingress", "egress"], _DELIVERED, [f"{base}/**"]))
+        rules.append(_rule("router-link-admin", ["ingress", "egress"], ["query", "reply"],
+                           [ADMIN_ROUTERS]))
+        # A router declares its admin space's queryable to the routers linked to it (a
+        # key under ``@/<zid>/router``; measured: without this rule no question crosses).
+        rules.append(_rule("router-link-admin-space", ["ingress", "egress"],
+                           ["declare_queryable"], [f"{ADMIN_ROUTERS}/**"]))
     subjects = [_subject(name, getattr(ids, name))
                 for name in ("supervisor", "recorder", "launcher", "operator")]
     if ids.view:
@@ -192,13 +229,16 @@ def access_control(fleet: str, ids: FleetIdentities,
     ]
     for host, zid in ids.launchers.items():
         subjects.append(_subject(f"launcher-{host}", zid))
-        policies.append({"rules": ["member", "deliver", "launcher-asks"],
-                         "subjects": [f"launcher-{host}"]})
+        policies.append({"rules": host_launcher_rules, "subjects": [f"launcher-{host}"]})
+    for host, zid in ids.recorders.items():
+        subjects.append(_subject(f"recorder-{host}", zid))
+        policies.append({"rules": ["member", "deliver"], "subjects": [f"recorder-{host}"]})
     for host, dials_here in (links or {}).items():
         name = f"router-{host}"
         subjects.append(_subject(name, ids.routers[host]) if dials_here
                         else {"id": name, "zids": [ids.routers[host]]})
-        policies.append({"rules": ["router-link"], "subjects": [name]})
+        policies.append({"rules": ["router-link", "router-link-admin", "router-link-admin-space"],
+                         "subjects": [name]})
     for robot_id, zid in ids.robots.items():
         rules.append(_rule(f"robot-{robot_id}-says", ["ingress"], ["put"],
                            [f"{base}/robot/{robot_id}/state"]))
@@ -318,8 +358,8 @@ def _json(config: dict[str, Any]) -> str:
 @dataclass(frozen=True)
 class HostSide:
     """One host of a fleet as its folder sees it: its robots, whether the supervisor (and
-    recorder, operator, view) run there, and the other hosts whose routers link to its
-    own (``links``, as ``access_control`` takes them)."""
+    operator, view) run there, the other hosts whose routers link to its own (``links``,
+    as ``access_control`` takes them), and the user of the recorder beside its router."""
 
     name: str
     robots: tuple[str, ...]
@@ -328,6 +368,9 @@ class HostSide:
     dialled_by: frozenset[str] = frozenset()
     """The hosts whose routers may connect to this one: their users are in its
     dictionary (a router both dials and is dialled by is known by id in ``links``)."""
+    recorder: str | None = None
+    """``recorder-<host>`` recorded per host, ``recorder`` on the supervisor's host of a
+    run recorded by one; None: no recorder runs here."""
 
 
 def _reached(endpoint: str) -> set[str]:
@@ -359,16 +402,22 @@ def host_sides(scenario: Scenario) -> list[HostSide]:
         links = {o.name: False for o in hosts if o.name in dials[h.name]}
         links.update({o.name: True for o in hosts
                       if h.name in dials[o.name] and o.name not in links})
+        recorder = (f"recorder-{h.name}" if scenario.record == "per-host"
+                    else "recorder" if h.name == sup else None)
         sides.append(HostSide(h.name, tuple(scenario.robots_on(h.name)), h.name == sup,
-                              links, frozenset(o.name for o in hosts if h.name in dials[o.name])))
+                              links, frozenset(o.name for o in hosts if h.name in dials[o.name]),
+                              recorder))
     return sides
 
 
 def _host_processes(side: HostSide) -> dict[str, str]:
-    """The client configs of ``side``'s folder: file name (without ``.json5``) to user."""
+    """The client configs of ``side``'s folder: file name (without ``.json5``) to user (a
+    file named after its user, but ``launcher.json5``)."""
     users = {"launcher": f"launcher-{side.name}"}
     if side.runs_supervisor:
         users.update({name: name for name in SUPERVISOR_SIDE})
+    if side.recorder is not None:
+        users[side.recorder] = side.recorder
     users.update({f"robot-{r}": f"robot-{r}" for r in side.robots})
     return users
 
@@ -395,6 +444,14 @@ def _write_host_folder(folder: SecureFolder, fleet: str, side: HostSide,
     return written
 
 
+def _has_identity(ids: FleetIdentities, user: str) -> bool:
+    try:
+        ids.zid_of(user)
+    except KeyError:
+        return False
+    return True
+
+
 class HostFolders:
     """A folder created new (as ``SecureFolder``) holding a folder per host of a fleet,
     each one ``SecureFolder`` too, written by ``write_host_folders``. ``configs[host]``
@@ -419,12 +476,24 @@ def write_host_folders(root: Path, scenario: Scenario, ids: FleetIdentities,
     ``root/<host>/`` holds ``host.json``, that host's router's ``router.json5`` and
     ``passwords.txt`` (its own processes and the routers that connect to it), and a
     config per process of the host (``launcher.json5``, ``robot-<id>.json5``; on the
-    supervisor's host also ``supervisor``, ``recorder``, ``operator``, ``view``).
-    ``ids`` needs a router and launcher for every host. ``extra`` (TLS) is merged into
+    supervisor's host also ``supervisor``, ``operator``, ``view``; the recorder's,
+    ``recorder.json5`` on the supervisor's host, or with ``record = "per-host"``
+    ``recorder-<host>.json5`` on every host). ``ids`` needs a router and launcher for
+    every host, and recorded per host a recorder for every host
+    (``FleetIdentities.for_scenario``). ``extra`` (TLS) is merged into
     every file. Everything written is removed again if a write fails."""
+    sides = host_sides(scenario)
+    needed = [f"{kind}-{side.name}" for side in sides for kind in ("router", "launcher")]
+    needed += [side.recorder for side in sides
+               if side.recorder is not None and side.recorder != "recorder"]
+    missing = [user for user in needed if not _has_identity(ids, user)]
+    if missing:
+        raise ValueError(f"no identity for {', '.join(missing)}; expected a router and "
+                         "launcher per host, and a recorder per host recorded per host "
+                         "(FleetIdentities.for_scenario)")
     folders = HostFolders(SecureFolder(root))
     try:
-        for side in host_sides(scenario):
+        for side in sides:
             folder = SecureFolder(root / side.name)
             folders.folders[side.name] = folder
             folders.configs[side.name] = _write_host_folder(folder, scenario.name, side, ids,

@@ -36,6 +36,7 @@ from typing import IO, Protocol, TextIO
 import zenoh
 
 from bus.access import (
+    ADMIN_ROUTERS,
     ROUTER_CONFIG,
     AccessError,
     FleetIdentities,
@@ -488,11 +489,6 @@ def _check_listen(endpoint: str) -> None:
             ) from None
 
 
-ADMIN_ROUTERS = "@/*/router"
-"""Every reachable router's admin-space entry (``bus.session.router_config`` opens it to
-reading)."""
-
-
 class _Watch:
     """The launcher's own view of the fleet, from a zenoh client session: who is alive
     (liveliness) and, for the progress line, the supervisor's status, asked for once a
@@ -879,8 +875,7 @@ def _secure_hosts_run(opts: LaunchOptions, scenario: Scenario, duration_s: float
         except AccessError as exc:
             raise LaunchError(f"--secure-dir: {exc}") from None
     else:
-        ids = FleetIdentities.generate([r.id for r in scenario.robots],
-                                       hosts=tuple(scenario.host_names()))
+        ids = FleetIdentities.for_scenario(scenario)
         written = write_host_folders(recording_path.with_name(f"{recording_path.stem}.secure"),
                                      scenario, ids,
                                      {"transport": {"link": {"tls": tls}}} if tls else None)

@@ -27,8 +27,7 @@ def init_secure_folders(scenario_path: Path, out_dir: Path, out: TextIO,
         raise SecureInitError(f"{scenario_path}: no [[hosts]]; a fleet of one host needs no "
                               "folders written beforehand: formation run --secure")
     tls = tls_settings(zenoh_config) if zenoh_config is not None else {}
-    ids = FleetIdentities.generate([r.id for r in scenario.robots],
-                                   hosts=tuple(scenario.host_names()))
+    ids = FleetIdentities.for_scenario(scenario)
     folders = write_host_folders(out_dir, scenario, ids,
                                  {"transport": {"link": {"tls": tls}}} if tls else None)
     for folder in folders.folders.values():
