@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bus.keys import ROOT
+from bus.keys import ROOT, alive_key
 from robots.errors import FormationError
 from robots.scenario import Scenario
 
@@ -230,9 +230,16 @@ def access_control(fleet: str, ids: FleetIdentities,
     for host, zid in ids.launchers.items():
         subjects.append(_subject(f"launcher-{host}", zid))
         policies.append({"rules": host_launcher_rules, "subjects": [f"launcher-{host}"]})
+    if ids.recorders:
+        # A host's recorder subscribes (and settles) but declares only its own token.
+        rules.append(_rule("listens", ["ingress"], ["declare_subscriber", "liveliness_query"],
+                           [f"{base}/**"]))
     for host, zid in ids.recorders.items():
-        subjects.append(_subject(f"recorder-{host}", zid))
-        policies.append({"rules": ["member", "deliver"], "subjects": [f"recorder-{host}"]})
+        name = f"recorder-{host}"
+        rules.append(_rule(f"{name}-token", ["ingress"], ["liveliness_token"],
+                           [alive_key(fleet, "recorder", name)]))
+        subjects.append(_subject(name, zid))
+        policies.append({"rules": ["listens", "deliver", f"{name}-token"], "subjects": [name]})
     for host, dials_here in (links or {}).items():
         name = f"router-{host}"
         subjects.append(_subject(name, ids.routers[host]) if dials_here

@@ -4,6 +4,7 @@ without the supervisor) a stranger can neither connect nor command nor spoof."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import stat
@@ -11,16 +12,29 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import zenoh
+from mcap.reader import make_reader
 
-from bus.access import FleetIdentities, HostFolders, host_sides, write_host_folders
+from bus.access import (
+    AccessError,
+    FleetIdentities,
+    HostFolders,
+    host_sides,
+    read_host_folder,
+    write_host_folders,
+)
 from bus.keys import (
+    alive_key,
+    alive_pattern,
     command_key,
     scenario_key,
     settle_key,
@@ -34,6 +48,7 @@ from fleet_helpers import formation, free_endpoint
 from robots.scenario import load_scenario
 from robots.simulation import simulate
 from supervisor.cli import main
+from supervisor.live.launcher import _Watch
 from supervisor.offline.log_series import load_series
 
 RUN_TIMEOUT_S = 120.0
@@ -47,13 +62,15 @@ a second here, so 3,000 ticks last long enough that most run after the rogue is 
 within 0.2 s of their start)."""
 
 
-def _two_hosts(tmp_path: Path) -> Path:
-    """A chain leader (a) -> f1 (b) -> f2 (a); host b's router connects to host a's."""
+def _two_hosts(tmp_path: Path, record: str = "one") -> Path:
+    """A chain leader (a) -> f1 (b) -> f2 (a); host b's router connects to host a's;
+    recorded by ``record`` (``one`` or ``per-host``)."""
     a, b = free_endpoint(), free_endpoint()
     path = tmp_path / "hosts.toml"
     path.write_text(f"""
 name = "hosts"
 duration_s = 2.0
+record = "{record}"
 [[hosts]]
 name = "a"
 listen = "{a}"
@@ -186,26 +203,111 @@ def test_run_with_host_refuses_secure_without_the_hosts_shared_folder_in_one_lin
     assert code == 2 and "chmod 700" in err, err
 
 
-@pytest.fixture
-def linked_routers(tmp_path: Path) -> Iterator[tuple[Path, FleetIdentities, HostFolders]]:
+def _ingress(acl: dict[str, Any], subject: str) -> set[tuple[str, str]]:
+    """Every (message, key expression) ``subject``'s policies let into a router."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    return {(message, key) for policy in acl["policies"] if subject in policy["subjects"]
+            for rule in map(rules.__getitem__, policy["rules"]) if "ingress" in rule["flows"]
+            for message in rule["messages"] for key in rule["key_exprs"]}
+
+
+def test_secure_init_of_a_run_recorded_per_host_gives_each_hosts_recorder_its_own_identity(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    scenario = _two_hosts(tmp_path, "per-host")
+    out = tmp_path / "creds"
+    assert _main(capsys, "secure", "init", str(scenario), str(out))[0] == 0
+    a, b = out / "a", out / "b"
+    # A recorder's config on every host, named after it; none for the one recorder,
+    # which does not run.
+    assert sorted(p.name for p in a.iterdir()) == sorted([
+        "host.json", "passwords.txt", "router.json5", "launcher.json5", "supervisor.json5",
+        "recorder-a.json5", "operator.json5", "view.json5", "robot-leader.json5",
+        "robot-f2.json5"])
+    assert sorted(p.name for p in b.iterdir()) == sorted([
+        "host.json", "passwords.txt", "router.json5", "launcher.json5", "recorder-b.json5",
+        "robot-f1.json5"])
+    pw_a, pw_b = _dictionary(a), _dictionary(b)
+    assert "recorder-a" in pw_a and not {"recorder", "recorder-b"} & set(pw_a)
+    assert sorted(pw_b) == ["launcher-b", "recorder-b", "robot-f1"]
+    recorder_b = json.loads((b / "recorder-b.json5").read_text())
+    assert recorder_b["transport"]["auth"]["usrpwd"] == {"user": "recorder-b",
+                                                         "password": pw_b["recorder-b"]}
+    acl_a = json.loads((a / "router.json5").read_text())["access_control"]
+    acl_b = json.loads((b / "router.json5").read_text())["access_control"]
+    assert acl_a["rules"] == acl_b["rules"]
+    subjects = {s["id"]: s for s in acl_b["subjects"]}
+    assert subjects["recorder-b"] == {"id": "recorder-b", "usernames": ["recorder-b"],
+                                      "zids": [recorder_b["id"]]}
+    # A host's recorder subscribes and settles, and declares its own token only: it
+    # never puts, asks or answers, nor poses as another process by its token.
+    fleet = "formation/hosts"
+    for acl in (acl_a, acl_b):
+        for host in ("a", "b"):
+            assert _ingress(acl, f"recorder-{host}") == {
+                ("declare_subscriber", f"{fleet}/**"), ("liveliness_query", f"{fleet}/**"),
+                ("liveliness_token", f"{fleet}/alive/recorder/recorder-{host}")}
+    # Only the hosts' launchers may ask the routers' admin space (how a host counts the
+    # routers it reaches), and the linked router carries the question.
+    askers = {name: {s for s in {s["id"] for s in acl["subjects"]}
+                     if ("query", "@/*/router") in _ingress(acl, s)}
+              for name, acl in (("a", acl_a), ("b", acl_b))}
+    assert askers == {"a": {"launcher-a", "launcher-b", "router-b"},
+                      "b": {"launcher-a", "launcher-b", "router-a"}}
+
+
+def test_a_host_folder_of_a_run_recorded_by_one_is_refused_once_the_file_records_per_host(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert _main(capsys, "secure", "init", str(_two_hosts(tmp_path)),
+                 str(tmp_path / "creds"))[0] == 0
+    per_host = load_scenario(_two_hosts(tmp_path, "per-host"))
+    with pytest.raises(AccessError, match=r"missing recorder-b\.json5 \(the scenario has "
+                                          "changed since formation secure init"):
+        read_host_folder(tmp_path / "creds" / "b", per_host, "b")
+    # Identities without the hosts' recorders cannot write a per-host run's folders.
+    ids = FleetIdentities.generate([r.id for r in per_host.robots], hosts=("a", "b"))
+    with pytest.raises(ValueError, match="no identity for recorder-a, recorder-b"):
+        write_host_folders(tmp_path / "other", per_host, ids)
+    assert not (tmp_path / "other").exists()
+
+
+@dataclass
+class _LinkedRouters:
+    scenario: Path
+    ids: FleetIdentities
+    folders: HostFolders
+    routers: dict[str, subprocess.Popen[bytes]]
+    """Each host's router process, by host."""
+
+
+@contextlib.contextmanager
+def _linked_routers(tmp_path: Path, record: str) -> Iterator[_LinkedRouters]:
     """Host a's and host b's routers from their folders, b's connected to a's."""
-    scenario = _two_hosts(tmp_path)
+    scenario = _two_hosts(tmp_path, record)
     loaded = load_scenario(scenario)
-    ids = FleetIdentities.generate([r.id for r in loaded.robots], hosts=("a", "b"))
+    ids = FleetIdentities.for_scenario(loaded)
     folders = write_host_folders(tmp_path / "creds", loaded, ids)
-    routers = []
+    routers = {}
     try:
         for host in loaded.hosts:
             links = [arg for c in host.connect for arg in ("--connect", c)]
-            routers.append(subprocess.Popen(
+            routers[host.name] = subprocess.Popen(
                 [sys.executable, "-m", "supervisor.cli", "router", "--listen", host.listen,
                  *links, "--zenoh-config", str(folders.configs[host.name][f"router-{host.name}"])],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        yield scenario, ids, folders
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        yield _LinkedRouters(scenario, ids, folders, routers)
     finally:
-        for router in routers:
+        for router in routers.values():
             router.terminate()
             router.wait(timeout=10)
+
+
+@pytest.fixture
+def linked_routers(tmp_path: Path) -> Iterator[tuple[Path, FleetIdentities, HostFolders]]:
+    """Host a's and host b's routers from their folders, b's connected to a's."""
+    with _linked_routers(tmp_path, "one") as linked:
+        yield linked.scenario, linked.ids, linked.folders
 
 
 def _client(endpoint: str, config: Path | None = None, *, user: str | None = None,
@@ -298,6 +400,69 @@ def test_on_the_far_hosts_router_strangers_cannot_connect_nor_link_and_a_robot_s
     assert {h[1] for h in heard if h[0] == command_key(fleet, "f1")} == {
         command.model_dump_json().encode()}
     assert command_heard[0] == command.model_dump_json().encode()
+
+
+ANSWER_TIMEOUT_S = 0.5
+"""launcher.CUT_QUERY_TIMEOUT_S: how long a launcher waits for the routers' answers."""
+LINK_TIMEOUT_S = 30.0
+"""Bound on b's router linking to a's (it retries every 1 s at most; a loaded 2-core
+machine starts two routers in a few seconds) and on the link's loss being seen once a's
+router is stopped (its socket closes at once; the lease, 3 s, bounds it otherwise)."""
+
+
+def _answering(watch: _Watch, expected: int) -> int:
+    """The routers answering ``watch``'s launcher once ``expected`` do, or at
+    ``LINK_TIMEOUT_S`` whatever the last look found."""
+    deadline = time.monotonic() + LINK_TIMEOUT_S
+    while (count := watch.routers_answering(ANSWER_TIMEOUT_S)) != expected:
+        if time.monotonic() > deadline:
+            break
+    return count
+
+
+@pytest.mark.fleet
+def test_under_secure_a_hosts_launcher_counts_the_routers_it_reaches_and_a_recorder_only_its_token(
+    tmp_path: Path,
+) -> None:
+    with _linked_routers(tmp_path, "per-host") as linked:
+        hosts = load_scenario(linked.scenario).hosts
+        near, far = hosts[0].listen, hosts[1].listen
+        a, b = linked.folders.configs["a"], linked.folders.configs["b"]
+        tokens: list[str] = []
+        arrived = threading.Event()
+        own = alive_key("hosts", "recorder", "recorder-b")
+
+        def on_token(sample: zenoh.Sample) -> None:
+            tokens.append(str(sample.key_expr))
+            if str(sample.key_expr) == own:
+                arrived.set()
+
+        with zenoh.open(_client(far, b["launcher-b"])) as launcher, \
+                _Watch(launcher, "hosts", progress=False) as watch, \
+                zenoh.open(_client(near, a["supervisor"])) as supervisor, \
+                zenoh.open(_client(far, b["recorder-b"])) as recorder, \
+                zenoh.open(_client(far, b["robot-f1"])) as robot:
+            # How the launcher of a host without the supervisor tells its host cut off
+            # (fewer routers answer than the file has hosts) from the supervisor gone.
+            assert _answering(watch, 2) == 2
+            # The admin space stays closed to every other process, even its own router's.
+            for other in (robot, recorder):
+                assert not list(other.get("@/*/router", timeout=ANSWER_TIMEOUT_S))
+            # Host b's recorder may declare its own token, never a robot's.
+            with supervisor.liveliness().declare_subscriber(
+                    alive_pattern("hosts"), on_token, history=True):
+                forged = recorder.liveliness().declare_token(alive_key("hosts", "robot", "f1"))
+                token = recorder.liveliness().declare_token(own)
+                # Declared after the forged one, on the same link: once it is seen at
+                # host a, so would the forged one have been.
+                assert arrived.wait(LINK_TIMEOUT_S), "recorder-b's own token never reached a"
+                token.undeclare()
+                forged.undeclare()
+            assert tokens == [own], tokens
+            # Host a's router stopped: b's launcher hears its own router alone.
+            linked.routers["a"].terminate()
+            linked.routers["a"].wait(timeout=10)
+            assert _answering(watch, 1) == 1
 
 
 def _assert_equals_the_sampled_simulation(scenario: Path, record: Path,
@@ -406,6 +571,39 @@ def test_a_secure_rehearsal_of_two_hosts_holds_off_a_rogue_on_the_far_host_and_e
     assert np.mean(stamps > rogue.first_put_ns) >= 0.8, (rogue.first_put_ns, stamps.min())
     _assert_equals_the_sampled_simulation(scenario, record, duration_s=SECURE_RUN_S)
     assert not (tmp_path / "run.secure").exists()  # the run's credentials died with it
+
+
+def _messages(path: Path) -> Counter[tuple[str, bytes]]:
+    """(topic, payload) of every message, counted, by the official reader."""
+    with path.open("rb") as f:
+        return Counter((channel.topic, bytes(message.data)) for _, channel, message
+                       in make_reader(f).iter_messages(log_time_order=False))
+
+
+@pytest.mark.fleet
+def test_a_secure_rehearsal_recorded_per_host_writes_each_hosts_file_and_equals_simulate(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path,
+) -> None:
+    scenario = _two_hosts(tmp_path, "per-host")
+    record = tmp_path / "run.mcap"
+    done = formation("run", str(scenario), "--secure", "--lockstep", "--quiet",
+                     "--record", str(record), timeout_s=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout + done.stderr
+    file_a, file_b = tmp_path / "run.a.mcap", tmp_path / "run.b.mcap"
+    assert f"recording per host: recorder-a {file_a}, recorder-b {file_b}" in done.stdout
+    assert "secure: the routers admit only this run's processes" in done.stdout
+    assert f"recordings: {file_a}, {file_b}" in done.stdout  # the summary read both
+    assert not record.exists() and not (tmp_path / "run.secure").exists()
+    # Each host's recorder, under its own identity, kept its own host's traffic.
+    in_a, in_b = _messages(file_a), _messages(file_b)
+    assert {topic for topic, _ in in_b} == {state_key("hosts", "f1")}
+    assert state_key("hosts", "f1") not in {topic for topic, _ in in_a}
+    merged = tmp_path / "merged.mcap"
+    assert main(["merge", str(file_a), str(file_b), str(merged)]) == 0
+    capsys.readouterr()
+    assert _messages(merged) == in_a + in_b
+    # The merge holds every robot's every state, each pose the sampled simulation's.
+    _assert_equals_the_sampled_simulation(scenario, merged)
 
 
 @pytest.mark.fleet
