@@ -25,10 +25,11 @@ clients: a router that connects to another host's router presents its own user n
 may carry all of the fleet's traffic across the link; the connected-to router is known
 to the one that dialled it by its zenoh id only (zenoh's user/password authentication
 proves the opener's identity, not the listener's). With ``record = "per-host"`` each
-host's recorder has an identity of its own (``recorder-<host>``) in its host's folder,
-with the recorder's rights. Each host's launcher may also ask every router's admin space
-for its entry (``@/*/router``, across the links too): how it counts the hosts it reaches,
-to tell its host cut off from the supervisor gone.
+host's recorder has an identity of its own (``recorder-<host>``) in its host's folder:
+it may subscribe and declare its own liveliness token, nothing else. Each host's
+launcher may also ask every router's admin space for its entry (``@/*/router``, across
+the links too): how it counts the hosts it reaches, to tell its host cut off from the
+supervisor gone.
 """
 
 from __future__ import annotations
@@ -199,9 +200,11 @@ def access_control(fleet: str, ids: FleetIdentities,
         _rule("operator-asks", ["ingress"], ["query"],
               [f"{base}/supervisor/request", f"{base}/supervisor/status"]),
         _rule("launcher-asks", ["ingress"], ["query"], [f"{base}/supervisor/status"]),
-        _rule("launcher-counts-routers", ["ingress"], ["query"], [ADMIN_ROUTERS]),
-        _rule("routers-answer-launcher", ["egress"], ["reply"], [ADMIN_ROUTERS]),
     ]
+    if ids.launchers:
+        # How a host's launcher counts the routers it reaches (launcher._Watch).
+        rules.append(_rule("launcher-counts-routers", ["ingress"], ["query"], [ADMIN_ROUTERS]))
+        rules.append(_rule("routers-answer-launcher", ["egress"], ["reply"], [ADMIN_ROUTERS]))
     host_launcher_rules = ["member", "deliver", "launcher-asks", "launcher-counts-routers",
                            "routers-answer-launcher"]
     if links:

@@ -465,7 +465,7 @@ def test_under_secure_a_hosts_launcher_counts_the_routers_it_reaches_and_a_recor
             assert _answering(watch, 1) == 1
 
 
-def _assert_equals_the_sampled_simulation(scenario: Path, record: Path,
+def _assert_equals_the_sampled_simulation(scenario: Path, record: Path | list[Path],
                                           duration_s: float | None = None) -> None:
     log = load_series(record)
     trace = simulate(load_scenario(scenario), sampled=True, duration_s=duration_s)
@@ -610,7 +610,8 @@ def test_a_secure_rehearsal_recorded_per_host_writes_each_hosts_file_and_equals_
 def test_one_launcher_per_host_shares_the_folders_of_secure_init_and_completes_the_run(
     tmp_path: Path,
 ) -> None:
-    scenario = _two_hosts(tmp_path)
+    # Recorded per host, so host b's recorder runs from b's folder too.
+    scenario = _two_hosts(tmp_path, "per-host")
     creds = tmp_path / "creds"
     assert formation("secure", "init", str(scenario), str(creds), timeout_s=30).returncode == 0
     os.rename(creds / "b", tmp_path / "copied-to-b")  # a host's folder works wherever it is
@@ -630,6 +631,8 @@ def test_one_launcher_per_host_shares_the_folders_of_secure_init_and_completes_t
                 p.kill()
                 p.wait()
     assert [p.returncode for p in launchers] == [0, 0], outs
-    assert "host 'b': its robots are done" in outs[1]
-    _assert_equals_the_sampled_simulation(scenario, tmp_path / "a" / "run.mcap")
+    file_a, file_b = tmp_path / "a" / "run.a.mcap", tmp_path / "b" / "run.b.mcap"
+    assert "the summary is of host 'a''s own recording only" in outs[0]
+    assert f"host 'b': its robots are done; its recording: {file_b}" in outs[1]
+    _assert_equals_the_sampled_simulation(scenario, [file_a, file_b])
     assert sorted(p.name for p in (creds / "a").iterdir())  # the shared folder is kept
