@@ -149,10 +149,11 @@ def test_invalid_requests_change_nothing_then_a_set_follows_its_blend_and_a_shap
             watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= set_s + 3.5,
                            timeout_s=30.0)
             shape_s = _reply(_command(endpoint, "live", "shape", "wedge", "--spacing-m", "0.35",
-                                      "--duration-s", "3", "--json"))["start_s"]
-            # 3 s of blend, then 3 s for the last millimetres (gains 1.5: e^-4.5)
+                                      "--duration-s", "4", "--json"))["start_s"]
+            # 4 s of blend (from f1's new place, 3 s can ask 91 % of the wheels' limit of
+            # f3: over the 90 % allowed), then 3 s for the last millimetres (e^-4.5)
             for rid in ("leader", "f1", "f2", "f3"):
-                watch.wait_for(_reached(rid, shape_s + 6.0), timeout_s=30.0)
+                watch.wait_for(_reached(rid, shape_s + 7.0), timeout_s=30.0)
     finally:
         out = _finish(run, endpoint, interrupt=True)
     assert "0 lost" in out
@@ -181,7 +182,7 @@ def test_invalid_requests_change_nothing_then_a_set_follows_its_blend_and_a_shap
     # The shape: every follower in its slot at the end (the last tick all robots had when
     # Ctrl-C stopped them, which need not be the same last tick).
     end_s = min(float(s.sim_time_s.max()) for s in log.robots.values())
-    assert end_s >= shape_s + 6.0
+    assert end_s >= shape_s + 7.0
     at_end = {rid: int(np.flatnonzero(np.isclose(s.sim_time_s, end_s, atol=1e-9))[0])
               for rid, s in log.robots.items()}
     for slot in shape_slots("wedge", 0.35, "leader", ["f1", "f2", "f3"]):
