@@ -3,11 +3,13 @@
 A test that starts a process or opens a zenoh session must be marked
 ``@pytest.mark.fleet``, so that ``pytest -m "not fleet"`` runs the pure tests alone. An
 unmarked test that tries either fails at once, naming the marker. Fleet tests run one at
-a time on one pytest-xdist worker; the pure tests run beside them on the other.
+a time on one pytest-xdist worker; the pure tests run beside them on the other, at the
+lowest priority.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -40,16 +42,33 @@ def _guarded(item: pytest.Item) -> ExitStack:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Every fleet test in one group, which pytest-xdist's ``loadgroup`` runs on one
-    worker, one test at a time: two fleets at once on two cores would each starve the
-    other (their timing bounds are for one fleet on a loaded machine)."""
+    """Every fleet test in one group and every pure test in another: pytest-xdist's
+    ``loadgroup`` runs each group on one worker, one test at a time. Two fleets at once on
+    two cores would each starve the other (their timing bounds are for one fleet on a
+    loaded machine), and the pure tests' worker runs at the lowest priority
+    (``_yield_to_the_fleets``), so that it takes only the CPU the fleets leave."""
     for item in items:
-        if item.get_closest_marker("fleet") is not None:
-            item.add_marker(pytest.mark.xdist_group("fleet"))
+        fleet = item.get_closest_marker("fleet") is not None
+        item.add_marker(pytest.mark.xdist_group("fleet" if fleet else "pure"))
+
+
+_NICE = 19
+"""The pure tests' worker's niceness: CFS then gives a fleet's processes (niceness 0)
+some 98 % of a contended core."""
+
+
+def _yield_to_the_fleets(item: pytest.Item) -> None:
+    """Lower this process to the lowest priority before its first pure test, when it is
+    a pytest-xdist worker (which, by the groups above, then runs no fleet test): a
+    real-time fleet beside a busy core skipped ticks (CI: 136 of 301)."""
+    if (item.get_closest_marker("fleet") is None and "PYTEST_XDIST_WORKER" in os.environ
+            and os.getpriority(os.PRIO_PROCESS, 0) < _NICE):
+        os.setpriority(os.PRIO_PROCESS, 0, _NICE)
 
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_setup(item: pytest.Item) -> Generator[None, object, object]:
+    _yield_to_the_fleets(item)
     with _guarded(item):
         return (yield)
 
