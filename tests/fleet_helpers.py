@@ -3,6 +3,7 @@ process checks."""
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -11,19 +12,26 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from bus.messages import RobotState
+from bus.session import client_config
 from robots.scenario_toml import scenario_toml
 
 __all__ = [
     "LINE_LEADER",
     "FleetWatcher",
     "circle_chain",
+    "credentialed_client",
     "fleet_toml",
     "follower",
     "formation",
     "free_endpoint",
     "processes_mentioning",
+    "refusal",
     "start_fleet",
+    "two_hosts",
+    "two_hosts_chain",
     "wait_alive",
 ]
 
@@ -174,3 +182,44 @@ class FleetWatcher:
     def __exit__(self, *exc: object) -> None:
         self._sub.undeclare()
         self._session.close()
+
+
+def two_hosts(a: str, b: str) -> list[dict[str, Any]]:
+    """``[[hosts]]`` of a fleet on hosts a and b, their routers listening at ``a`` and
+    ``b``, host b's linked to host a's."""
+    return [{"name": "a", "listen": a}, {"name": "b", "listen": b, "connect": [a]}]
+
+
+def two_hosts_chain(a: str, b: str, duration_s: float = 2.0, **top: Any) -> str:
+    """Fleet ``hosts`` on two hosts (``two_hosts``): a chain on a circle, leader (a) ->
+    f1 (b, starting off its place) -> f2 (a), with ``top``'s keys as in ``fleet_toml``."""
+    return fleet_toml(
+        "hosts", duration_s,
+        follower("f1", host="b", initial_error={"ex_m": 0.05, "ey_m": -0.03,
+                                                 "etheta_deg": 10.0}),
+        follower("f2", "f1", l_m=0.25),
+        leader=CIRCLE_LEADER, hosts=two_hosts(a, b), **top)
+
+
+def credentialed_client(endpoint: str, config: Path | None = None, *, zid: str | None = None,
+                        user: str | None = None, password: str | None = None,
+                        wait: bool = True) -> zenoh.Config:
+    """A client config for ``endpoint``: ``config`` merged in (a ``--secure`` folder's),
+    and an id and user/password of the caller's own choosing, for tests of who gets in."""
+    cfg = client_config(endpoint, extra_config=config, wait_for_router=wait)
+    if zid is not None:
+        cfg.insert_json5("id", json.dumps(zid))
+    if user is not None:
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user,
+                                                              "password": password}))
+    return cfg
+
+
+def refusal(cfg: zenoh.Config) -> str | None:
+    """Why a client with ``cfg`` cannot connect; None when it is connected."""
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        return str(exc)
+    with session:
+        return None if session.info.routers_zid() else "no router"

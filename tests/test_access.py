@@ -33,8 +33,8 @@ from bus.keys import (
     status_key,
     tick_key,
 )
-from bus.session import client_config, insecure_endpoint_reason, settle
-from fleet_helpers import free_endpoint
+from bus.session import insecure_endpoint_reason, settle
+from fleet_helpers import credentialed_client, free_endpoint, refusal
 from supervisor.cli import main
 
 FLEET = "guarded"
@@ -185,28 +185,6 @@ def secure_router(tmp_path: Path) -> Iterator[tuple[str, FleetIdentities, dict[s
         router.wait(timeout=10)
 
 
-def _client(endpoint: str, *, config: Path | None = None, zid: str | None = None,
-            user: str | None = None, password: str | None = None,
-            wait: bool = False) -> zenoh.Config:
-    cfg = client_config(endpoint, extra_config=config, wait_for_router=wait)
-    if zid is not None:
-        cfg.insert_json5("id", json.dumps(zid))
-    if user is not None:
-        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user,
-                                                              "password": password}))
-    return cfg
-
-
-def _refusal(cfg: zenoh.Config) -> str | None:
-    """Why a client with ``cfg`` cannot connect; None when it is connected."""
-    try:
-        session = zenoh.open(cfg)
-    except zenoh.ZError as exc:
-        return str(exc)
-    with session:
-        return None if session.info.routers_zid() else "no router"
-
-
 @pytest.mark.fleet
 def test_a_copied_id_without_its_password_is_refused_and_with_another_password_ignored(
     secure_router: tuple[str, FleetIdentities, dict[str, Path]],
@@ -221,25 +199,26 @@ def test_a_copied_id_without_its_password_is_refused_and_with_another_password_i
             arrived.set()
 
     # The recorder (its own config) connects once the router is up, and listens.
-    with zenoh.open(_client(endpoint, config=written["recorder"], wait=True)) as recorder:
+    with zenoh.open(credentialed_client(endpoint, written["recorder"])) as recorder:
         sub = recorder.declare_subscriber(f"formation/{FLEET}/**", on_sample)
         assert settle(recorder, settle_key(FLEET), timeout_s=10.0)
         # Before the real supervisor connects, a stranger presents its id: with no
         # password, or a wrong one, the router refuses the connection.
         for user, password in ((None, None), ("supervisor", "0" * 64)):
-            why = _refusal(_client(endpoint, zid=ids.supervisor, user=user,
+            why = refusal(credentialed_client(endpoint, zid=ids.supervisor, wait=False, user=user,
                                    password=password))
             assert why is not None and "Unable to connect" in why, (user, why)
         # With a robot's real password and the supervisor's id, it connects, but its
         # user name and id match no subject together: its command is dropped.
-        forger_cfg = _client(endpoint, zid=ids.supervisor, user="robot-r1",
+        forger_cfg = credentialed_client(endpoint, zid=ids.supervisor, wait=False, user="robot-r1",
                              password=ids.password("robot-r1"))
         with zenoh.open(forger_cfg) as forger:
             assert forger.info.routers_zid()
             forger.put(command_key(FLEET, "r1"), FORGED)
             settle(forger, settle_key(FLEET))
         # The real supervisor, with its own config, is admitted and heard.
-        with zenoh.open(_client(endpoint, config=written["supervisor"])) as supervisor:
+        supervisor_cfg = credentialed_client(endpoint, written["supervisor"], wait=False)
+        with zenoh.open(supervisor_cfg) as supervisor:
             supervisor.put(command_key(FLEET, "r1"), COMMAND)
             assert arrived.wait(10.0), "the supervisor's command never arrived"
         sub.undeclare()
@@ -264,21 +243,21 @@ def test_only_the_supervisor_may_command_run_the_clock_or_publish_the_scenario(
         if sample.payload.to_bytes() == COMMAND:
             arrived.set()
 
-    with zenoh.open(_client(endpoint, config=written["recorder"], wait=True)) as recorder:
+    with zenoh.open(credentialed_client(endpoint, written["recorder"])) as recorder:
         sub = recorder.declare_subscriber(f"formation/{FLEET}/**", on_sample)
         assert settle(recorder, settle_key(FLEET), timeout_s=10.0)
-        with zenoh.open(_client(endpoint, config=written["operator"], wait=True)) as operator:
+        with zenoh.open(credentialed_client(endpoint, written["operator"])) as operator:
             for key in supervisor_keys:
                 operator.put(key, FORGED)
             # A query travels behind the puts on the same link: a round trip through the
             # router after them (the operator may not ask about liveliness).
             list(operator.get(status_key(FLEET), timeout=2.0))
-        with zenoh.open(_client(endpoint, config=written["robot-r1"], wait=True)) as robot:
+        with zenoh.open(credentialed_client(endpoint, written["robot-r1"])) as robot:
             for key in supervisor_keys:
                 robot.put(key, FORGED)
             robot.put(state_key(FLEET, "r1"), own_state)  # its own key: delivered
             assert settle(robot, settle_key(FLEET), timeout_s=10.0)
-        with zenoh.open(_client(endpoint, config=written["supervisor"], wait=True)) as supervisor:
+        with zenoh.open(credentialed_client(endpoint, written["supervisor"])) as supervisor:
             supervisor.put(command_key(FLEET, "r1"), COMMAND)
             assert arrived.wait(10.0), "the supervisor's command never arrived"
         sub.undeclare()

@@ -14,7 +14,7 @@ import zenoh
 
 from bus.presence import canonical_zid, token_holders
 from bus.session import client_config, router_config
-from fleet_helpers import formation, free_endpoint
+from fleet_helpers import fleet_toml, follower, formation, free_endpoint, two_hosts, two_hosts_chain
 from robots.scenario import load_scenario
 from robots.simulation import simulate
 from supervisor.offline.log_series import load_series
@@ -29,30 +29,7 @@ def _two_hosts(tmp_path: Path) -> tuple[Path, str, str]:
     """A chain leader (a) -> f1 (b) -> f2 (a); host b's router connects to host a's."""
     a, b = free_endpoint(), free_endpoint()
     path = tmp_path / "hosts.toml"
-    path.write_text(f"""
-name = "hosts"
-duration_s = 2.0
-supervisor_host = "a"
-[[hosts]]
-name = "a"
-listen = "{a}"
-[[hosts]]
-name = "b"
-listen = "{b}"
-connect = ["{a}"]
-[[robots]]
-id = "leader"
-trajectory = {{ kind = "circle", speed_mps = 0.05, radius_m = 0.6 }}
-[[robots]]
-id = "f1"
-leader = "leader"
-host = "b"
-initial_error = {{ ex_m = 0.05, ey_m = -0.03, etheta_deg = 10.0 }}
-[[robots]]
-id = "f2"
-leader = "f1"
-l_m = 0.25
-""", encoding="utf-8")
+    path.write_text(two_hosts_chain(a, b, supervisor_host="a"), encoding="utf-8")
     return path, a, b
 
 
@@ -166,28 +143,10 @@ def test_a_host_that_never_comes_up_is_named_and_the_run_ends_or_goes_on_without
 ) -> None:
     a, b = free_endpoint(), free_endpoint()
     scenario = tmp_path / "hosts.toml"
-    scenario.write_text(f"""
-name = "hosts"
-duration_s = 1.0
-startup_timeout_s = {STARTUP_TIMEOUT_S}
-on_failure = "{on_failure}"
-[[hosts]]
-name = "a"
-listen = "{a}"
-[[hosts]]
-name = "b"
-listen = "{b}"
-connect = ["{a}"]
-[[robots]]
-id = "leader"
-[[robots]]
-id = "f1"
-leader = "leader"
-[[robots]]
-id = "f2"
-leader = "f1"
-host = "b"
-""", encoding="utf-8")
+    scenario.write_text(fleet_toml(
+        "hosts", 1.0, follower("f1"), follower("f2", "f1", host="b"), leader={"id": "leader"},
+        startup_timeout_s=STARTUP_TIMEOUT_S, on_failure=on_failure, hosts=two_hosts(a, b)),
+        encoding="utf-8")
     record = tmp_path / "run.mcap"
     result = formation("run", str(scenario), "--host", "a", "--record", str(record),
                        "--quiet", timeout_s=RUN_TIMEOUT_S)

@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 
 from bus.keys import alive_key
 from bus.session import client_config
-from fleet_helpers import free_endpoint, wait_alive
+from fleet_helpers import free_endpoint, two_hosts_chain, wait_alive
 from supervisor.cli import main
 
 pytestmark = pytest.mark.fleet
@@ -34,31 +34,8 @@ def _scenario(tmp_path: Path) -> tuple[Path, str]:
     """A chain leader (a) -> f1 (b) -> f2 (a), recorded per host."""
     a, b = free_endpoint(), free_endpoint()
     path = tmp_path / "hosts.toml"
-    path.write_text(f"""
-name = "hosts"
-duration_s = 2.0
-supervisor_host = "a"
-record = "per-host"
-[[hosts]]
-name = "a"
-listen = "{a}"
-[[hosts]]
-name = "b"
-listen = "{b}"
-connect = ["{a}"]
-[[robots]]
-id = "leader"
-trajectory = {{ kind = "circle", speed_mps = 0.05, radius_m = 0.6 }}
-[[robots]]
-id = "f1"
-leader = "leader"
-host = "b"
-initial_error = {{ ex_m = 0.05, ey_m = -0.03, etheta_deg = 10.0 }}
-[[robots]]
-id = "f2"
-leader = "f1"
-l_m = 0.25
-""", encoding="utf-8")
+    path.write_text(two_hosts_chain(a, b, supervisor_host="a", record="per-host"),
+                    encoding="utf-8")
     return path, a
 
 

@@ -43,8 +43,8 @@ from bus.keys import (
     tick_key,
 )
 from bus.messages import FormationCommand, Pose2D, RobotState, Twist2D, WheelSpeeds
-from bus.session import client_config, router_config, settle
-from fleet_helpers import formation, free_endpoint
+from bus.session import router_config, settle
+from fleet_helpers import credentialed_client, formation, free_endpoint, refusal, two_hosts_chain
 from robots.scenario import load_scenario
 from robots.simulation import simulate
 from supervisor.cli import main
@@ -65,32 +65,9 @@ within 0.2 s of their start)."""
 def _two_hosts(tmp_path: Path, record: str = "one") -> Path:
     """A chain leader (a) -> f1 (b) -> f2 (a); host b's router connects to host a's;
     recorded by ``record`` (``one`` or ``per-host``)."""
-    a, b = free_endpoint(), free_endpoint()
     path = tmp_path / "hosts.toml"
-    path.write_text(f"""
-name = "hosts"
-duration_s = 2.0
-record = "{record}"
-[[hosts]]
-name = "a"
-listen = "{a}"
-[[hosts]]
-name = "b"
-listen = "{b}"
-connect = ["{a}"]
-[[robots]]
-id = "leader"
-trajectory = {{ kind = "circle", speed_mps = 0.05, radius_m = 0.6 }}
-[[robots]]
-id = "f1"
-leader = "leader"
-host = "b"
-initial_error = {{ ex_m = 0.05, ey_m = -0.03, etheta_deg = 10.0 }}
-[[robots]]
-id = "f2"
-leader = "f1"
-l_m = 0.25
-""", encoding="utf-8")
+    path.write_text(two_hosts_chain(free_endpoint(), free_endpoint(), record=record),
+                    encoding="utf-8")
     return path
 
 
@@ -310,25 +287,6 @@ def linked_routers(tmp_path: Path) -> Iterator[tuple[Path, FleetIdentities, Host
         yield linked.scenario, linked.ids, linked.folders
 
 
-def _client(endpoint: str, config: Path | None = None, *, user: str | None = None,
-            password: str | None = None, wait: bool = True) -> zenoh.Config:
-    cfg = client_config(endpoint, extra_config=config, wait_for_router=wait)
-    if user is not None:
-        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user,
-                                                              "password": password}))
-    return cfg
-
-
-def _refusal(cfg: zenoh.Config) -> str | None:
-    """Why a client with ``cfg`` cannot connect; None when it is connected."""
-    try:
-        session = zenoh.open(cfg)
-    except zenoh.ZError as exc:
-        return str(exc)
-    with session:
-        return None if session.info.routers_zid() else "no router"
-
-
 @pytest.mark.fleet
 def test_on_the_far_hosts_router_strangers_cannot_connect_nor_link_and_a_robot_says_only_its_state(
     linked_routers: tuple[Path, FleetIdentities, HostFolders],
@@ -348,8 +306,8 @@ def test_on_the_far_hosts_router_strangers_cannot_connect_nor_link_and_a_robot_s
             arrived.set()
 
     # The recorder on host a listens to the whole fleet; robot f1 on host b, genuine.
-    with zenoh.open(_client(near, a["recorder"])) as recorder, \
-            zenoh.open(_client(far, b["robot-f1"])) as robot:
+    with zenoh.open(credentialed_client(near, a["recorder"])) as recorder, \
+            zenoh.open(credentialed_client(far, b["robot-f1"])) as robot:
         sub = recorder.declare_subscriber(f"formation/{fleet}/**", on_sample)
         commands = robot.declare_subscriber(command_key(fleet, "f1"),
                                             lambda s: command_heard.append(s.payload.to_bytes()))
@@ -361,7 +319,7 @@ def test_on_the_far_hosts_router_strangers_cannot_connect_nor_link_and_a_robot_s
                      ("robot-leader", ids.password("robot-leader"))]
         with ThreadPoolExecutor(len(strangers)) as pool, \
                 zenoh.open(router_config(free_endpoint(), connect=[near])) as stranger_router:
-            refusals = list(pool.map(lambda up: _refusal(_client(
+            refusals = list(pool.map(lambda up: refusal(credentialed_client(
                 far, user=up[0], password=up[1], wait=False)), strangers))
             # It retried every 50 ms to 1 s for those 2 s: a handshake on loopback takes
             # milliseconds, so each refused attempt was one a genuine router would pass.
@@ -384,7 +342,7 @@ def test_on_the_far_hosts_router_strangers_cannot_connect_nor_link_and_a_robot_s
         robot.put(state_key(fleet, "f1"), b"own state")
         assert arrived.wait(30.0), "robot f1's own state never crossed to host a"
         # The supervisor on host a commands f1 across the link.
-        with zenoh.open(_client(near, a["supervisor"])) as supervisor:
+        with zenoh.open(credentialed_client(near, a["supervisor"])) as supervisor:
             command = FormationCommand(seq=0, stamp_ns=time.time_ns(), robot_id="f1",
                                        start_s=0.0, duration_s=1.0, l_m=0.4, phi_rad=0.0)
             deadline = time.monotonic() + 30.0
@@ -437,11 +395,11 @@ def test_under_secure_a_hosts_launcher_counts_the_routers_it_reaches_and_a_recor
             if str(sample.key_expr) == own:
                 arrived.set()
 
-        with zenoh.open(_client(far, b["launcher-b"])) as launcher, \
+        with zenoh.open(credentialed_client(far, b["launcher-b"])) as launcher, \
                 _Watch(launcher, "hosts", progress=False) as watch, \
-                zenoh.open(_client(near, a["supervisor"])) as supervisor, \
-                zenoh.open(_client(far, b["recorder-b"])) as recorder, \
-                zenoh.open(_client(far, b["robot-f1"])) as robot:
+                zenoh.open(credentialed_client(near, a["supervisor"])) as supervisor, \
+                zenoh.open(credentialed_client(far, b["recorder-b"])) as recorder, \
+                zenoh.open(credentialed_client(far, b["robot-f1"])) as robot:
             # How the launcher of a host without the supervisor tells its host cut off
             # (fewer routers answer than the file has hosts) from the supervisor gone.
             assert _answering(watch, 2) == 2
@@ -509,7 +467,7 @@ class _Rogue(threading.Thread):
                 if self.run_.poll() is not None or time.monotonic() > deadline:
                     return
                 time.sleep(0.01)  # a bounded wait for the launcher to write the folder
-        cfg = _client(self.far)  # waits for the router, as the run's own clients do
+        cfg = credentialed_client(self.far)  # waits for the router, as the run's own clients do
         cfg.insert_json5("id", json.dumps("bad0bad0bad0bad0bad0bad0bad0bad0"))
         cfg.insert_json5("transport/auth", json.dumps(auth))
         command = FormationCommand(seq=0, stamp_ns=time.time_ns(), robot_id="f2",
@@ -534,7 +492,7 @@ class _Rogue(threading.Thread):
 
     def _strangers(self) -> None:
         for user, password in ((None, None), ("robot-f1", "0" * 64)):
-            self.refusals.append(_refusal(_client(self.far, user=user, password=password,
+            self.refusals.append(refusal(credentialed_client(self.far, user=user, password=password,
                                                   wait=False)))
 
 

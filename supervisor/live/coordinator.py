@@ -613,6 +613,14 @@ class Supervisor:
             while (sample := self._state_ring.try_recv()) is not None:
                 self._on_state(sample)
 
+    def _wait_for_link(self) -> float:
+        """Without a router nothing sent would arrive and nobody can be judged gone: wait
+        until it is back (or shutdown is asked); the seconds waited."""
+        away_from = time.monotonic()
+        while not self.shutdown.wait(0.01) and not self.check_link():
+            pass
+        return time.monotonic() - away_from
+
     def run_realtime(self) -> int:
         assert self.start_message is not None
         final_s = self.ticks / self.scenario.control_rate_hz
@@ -622,12 +630,7 @@ class Supervisor:
             self._drain_states()
             self.confirm_departures()
             if not self.check_link():
-                # Without a router nothing sent would arrive and nobody can be judged
-                # gone; the run's deadline moves on by the time spent so.
-                away_from = time.monotonic()
-                while not self.shutdown.wait(0.01) and not self.check_link():
-                    pass
-                deadline += time.monotonic() - away_from
+                deadline += self._wait_for_link()  # the run's deadline moves on by it
                 continue
             t_s = (time.time_ns() - self.start_message.start_ns) / 1e9
             self._send_due_commands(t_s)
@@ -712,10 +715,7 @@ class Supervisor:
             check_at = time.monotonic() + _LOCKSTEP_CHECK_S
             self.confirm_departures()
             if not self.check_link():
-                away_from = time.monotonic()
-                while not self.shutdown.wait(0.01) and not self.check_link():
-                    pass
-                deadline += time.monotonic() - away_from
+                deadline += self._wait_for_link()
                 resend_at = time.monotonic()
                 continue
             now = time.monotonic()

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import io
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
 from pathlib import Path
@@ -529,6 +529,28 @@ def _time(ns: int | None, utc: str | None) -> str:
     return f"{ns / 1e9:.6f} s (simulated clock)"
 
 
+def _print_run(info: LogInfo | LogSetInfo, line: Callable[[str, object], None],
+               out: IO[str]) -> None:
+    """The lines a recording and a set of them share: its times, messages, scenario and
+    robots."""
+    line("Duration", "-" if info.duration_s is None else f"{info.duration_s:.6f} s")
+    line("Start", _time(info.start_ns, info.start_utc))
+    line("End", _time(info.end_ns, info.end_utc))
+    line("Messages", f"{info.message_count:,} ({info.invalid_message_count:,} kept raw as invalid)")
+    if info.scenario_name is not None:
+        line("Scenario", f"{info.scenario_name} (fleet {info.fleet}, from its "
+                         f"{info.scenario_source})")
+    else:
+        line("Scenario", f"none found (fleet {info.fleet or 'unknown'})")
+    line("Robots", len(info.robots))
+    width = max((len(r.id) for r in info.robots), default=0)
+    for robot in info.robots:
+        role = f"follows {robot.leader}" if robot.leader else "no leader"
+        if info.scenario_source is None:
+            role = "leader unknown"
+        print(f"  {robot.id:<{width}}  {role}", file=out)
+
+
 def _print_text(info: LogInfo, out: IO[str]) -> None:
     def line(label: str, value: object) -> None:
         print(f"{label + ':':<15}{value}", file=out)
@@ -548,22 +570,7 @@ def _print_text(info: LogInfo, out: IO[str]) -> None:
                    if info.skipped_bytes and info.status == "corrupt" else "")
         line("Recovered", f"{info.message_count:,} complete messages{skipped} "
                           "(formation repair writes them to a valid file)")
-    line("Duration", "-" if info.duration_s is None else f"{info.duration_s:.6f} s")
-    line("Start", _time(info.start_ns, info.start_utc))
-    line("End", _time(info.end_ns, info.end_utc))
-    line("Messages", f"{info.message_count:,} ({info.invalid_message_count:,} kept raw as invalid)")
-    if info.scenario_name is not None:
-        line("Scenario", f"{info.scenario_name} (fleet {info.fleet}, from its "
-                         f"{info.scenario_source})")
-    else:
-        line("Scenario", f"none found (fleet {info.fleet or 'unknown'})")
-    line("Robots", len(info.robots))
-    width = max((len(r.id) for r in info.robots), default=0)
-    for robot in info.robots:
-        role = f"follows {robot.leader}" if robot.leader else "no leader"
-        if info.scenario_source is None:
-            role = "leader unknown"
-        print(f"  {robot.id:<{width}}  {role}", file=out)
+    _print_run(info, line, out)
     if info.recorder is not None:
         line("Recorder", _recorder_line(info.recorder))
     line("Metadata", ", ".join(info.metadata) or "none")
@@ -596,21 +603,7 @@ def _print_set_text(info: LogSetInfo, out: IO[str]) -> None:
                     if k.clock_max_error_us.lstrip("-").isdigit() else ""))
         print(f"  {f.path}  {f.message_count:,} msgs  {status}  {clock}", file=out)
     line("Status", info.status)
-    line("Duration", "-" if info.duration_s is None else f"{info.duration_s:.6f} s")
-    line("Start", _time(info.start_ns, info.start_utc))
-    line("End", _time(info.end_ns, info.end_utc))
-    line("Messages", f"{info.message_count:,} ({info.invalid_message_count:,} kept raw as invalid)")
-    if info.scenario_name is not None:
-        line("Scenario", f"{info.scenario_name} (fleet {info.fleet}, from its "
-                         f"{info.scenario_source})")
-    else:
-        line("Scenario", f"none found (fleet {info.fleet or 'unknown'})")
-    line("Robots", len(info.robots))
-    rw = max((len(r.id) for r in info.robots), default=0)
-    for robot in info.robots:
-        role = f"follows {robot.leader}" if robot.leader else "no leader"
-        print(f"  {robot.id:<{rw}}  {role if info.scenario_source else 'leader unknown'}",
-              file=out)
+    _print_run(info, line, out)
     if info.recorder is not None:
         line("Recorders", _recorder_line(info.recorder) + " (summed)")
     line("Channels", len(info.channels))
