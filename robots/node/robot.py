@@ -52,6 +52,9 @@ __all__ = ["STATE_PRIORITY", "WAIT_SLICE_S", "RobotNode"]
 
 log = logging.getLogger("formation.robot")
 
+COMMANDS_REMEMBERED = 256
+"""How many of its latest commands a robot knows again when they are sent twice."""
+
 WAIT_SLICE_S = 0.05
 """Longest uninterrupted wait, so a shutdown request is seen within this time."""
 STATE_PRIORITY = zenoh.Priority.INTERACTIVE_HIGH
@@ -114,6 +117,9 @@ class RobotNode:
         self.seq = 0
         self._recent: deque[bytes] = deque(maxlen=LOCKSTEP_WINDOW_TICKS + 1)
         """The last states published, encoded (lockstep sends them again when asked)."""
+        self._commands_seen: deque[tuple[int, int]] = deque(maxlen=COMMANDS_REMEMBERED)
+        """(seq, stamp_ns) of the latest commands taken: one sent again (the supervisor
+        repeats those it put just before it found its router gone) is taken once."""
         self.leader_id = self.spec.leader_id
         # Scheduled changes come from the supervisor as commands, not from the file.
         self.reference: ReferenceSchedule | None = None
@@ -215,6 +221,7 @@ class RobotNode:
             self.leader_id = info.leader
             self.feeds.follow(info.leader)
             self._unfollow_others()
+        self._commands_seen.extend((c.seq, c.stamp_ns) for c in info.commands)
         for cmd in [] if rebuilt else info.commands:
             if cmd.start_s + cmd.duration_s > since:
                 self._apply(cmd.model_copy(update={"leader": None}))
@@ -238,6 +245,9 @@ class RobotNode:
         """Apply the commands received since the last tick, and the leader switches due by
         sim time ``t_s``."""
         for cmd in self.inbox.waiting_commands():
+            if (cmd.seq, cmd.stamp_ns) in self._commands_seen:
+                continue  # sent again after a router's loss: taken (or refused) already
+            self._commands_seen.append((cmd.seq, cmd.stamp_ns))
             if (why := self._why_too_fast(cmd)) is not None:
                 self.inbox.reject("command", why)
                 continue

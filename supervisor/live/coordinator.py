@@ -18,6 +18,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -110,6 +111,12 @@ _RECONNECT_GRACE_S = DEFAULT_LEASE_MS / 1000
 """After the router came back, how long a member that has not reconnected yet is still
 counted alive (clients reconnect by themselves within about 0.3 s)."""
 _LIVELINESS_QUERY_TIMEOUT_S = 2.0
+_RESEND_BEFORE_LOSS_S = 1.0
+"""Commands put this long before the router was found gone are put again once it is back
+(a SIGKILLed router is noticed within milliseconds; a loaded machine's scheduling adds
+the rest)."""
+_RECENT_COMMANDS = 1024
+"""The latest commands remembered for that."""
 """How long asking the router who is alive may take after a reconnection (it answers in
 about a millisecond; the bound is for a router that goes again meanwhile)."""
 
@@ -167,6 +174,11 @@ class _Knowledge:
     history: dict[str, list[FormationCommand]] = field(default_factory=dict)
     rejected: int = 0
     """Messages that reached the supervisor and did not validate."""
+    recent: deque[tuple[float, FormationCommand]] = field(
+        default_factory=lambda: deque(maxlen=_RECENT_COMMANDS))
+    """The latest commands put, with the monotonic time of each put."""
+    lost_link_at: float = 0.0
+    """Monotonic time the router was last found gone."""
     lost: dict[str, int] = field(default_factory=dict)
     """Real time: per robot, the states it never received (gaps in ``seq``)."""
     answered: dict[int, set[str]] = field(default_factory=dict)
@@ -289,6 +301,7 @@ class Supervisor:
         """Mark the link lost if the session has no router (lock held)."""
         if self.known.linked and not self._has_router():
             self.known.linked = False
+            self.known.lost_link_at = time.monotonic()
             self.known.returned.clear()
             log.warning("lost the router; nobody is declared gone until it is back")
 
@@ -369,6 +382,7 @@ class Supervisor:
             for role, names in alive.items():
                 self.known.alive.setdefault(role, set()).update(names)
             self.known.linked = True
+            self._send_again_since(self.known.lost_link_at - _RESEND_BEFORE_LOSS_S)
             self.known.changed.notify_all()
             robots = alive.get("robot", set()) | {
                 name for role, name in self.known.returned if role == "robot"}
@@ -460,6 +474,7 @@ class Supervisor:
         the caller holds ``known.changed``'s lock."""
         for cmd in commands:
             self._put(command_key(self.fleet, cmd.robot_id), cmd.model_dump_json().encode())
+            self.known.recent.append((time.monotonic(), cmd))
             self.known.history.setdefault(cmd.robot_id, []).append(cmd)
             if cmd.leader is not None:
                 self.known.leaders[cmd.robot_id] = cmd.leader
@@ -469,6 +484,17 @@ class Supervisor:
                 cmd.phi_rad if cmd.phi_rad is not None else old[1],
             )
             log.info("sent %s", cmd.model_dump_json())
+
+    def _send_again_since(self, since: float) -> None:
+        """Put again every command put since monotonic time ``since`` (the lock held): a
+        put in the moment before the session noticed its router gone went nowhere, and a
+        robot takes a command it has already taken once (``robots.node.robot``)."""
+        again = [cmd for at, cmd in self.known.recent if at >= since]
+        for cmd in again:
+            self._put(command_key(self.fleet, cmd.robot_id), cmd.model_dump_json().encode())
+        if again:
+            log.info("sent again the %d command%s put in the %g s before the router was "
+                     "lost", len(again), "" if len(again) == 1 else "s", _RESEND_BEFORE_LOSS_S)
 
     def _on_request(self, query: zenoh.Query) -> None:
         raw = b"" if query.payload is None else query.payload.to_bytes()
