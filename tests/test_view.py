@@ -367,70 +367,88 @@ def test_logging_to_a_client_that_stops_reading_drops_and_never_blocks() -> None
         server.stop()
 
 
-def _recorded(record: Path) -> tuple[int, int]:
-    """(robot states recorded, late ones): a state is late when stamped more than a
-    quarter period after its tick's deadline (as ``benchmarks.bench_realtime`` counts)."""
+def _recorded(record: Path) -> tuple[int, int, set[int]]:
+    """(robot states recorded, late ones, the follower's stamps): a state is late when
+    stamped more than a quarter period after its tick's deadline (as
+    ``benchmarks.bench_realtime`` counts)."""
     scenario = load_scenario(None)
     period_ns = round(1e9 / scenario.control_rate_hz)
     offset = {r: round(p * period_ns) for r, p in tick_phases(build_fleet(scenario)).items()}
-    start, stamps = None, []
+    start, stamps, follower = None, [], set()
     for msg in LogReader(record).messages():
         info = parse_key(msg.topic)
         if info is not None and info.kind == "start":
             start = decode(StartMessage, msg.data)
         elif info is not None and info.kind == "state" and info.name in offset:
-            tick = round(json.loads(msg.data)["sim_time_s"] * scenario.control_rate_hz)
+            state = decode(RobotState, msg.data)
+            tick = round(state.sim_time_s * scenario.control_rate_hz)
             stamps.append((msg.publish_time_ns - offset[info.name], tick))
+            if msg.topic == FOLLOWER:
+                follower.add(state.stamp_ns)
     assert start is not None
     late = sum(1 for stamp, k in stamps
                if stamp - (start.start_ns + k * period_ns) > period_ns // 4)
-    return len(stamps), late
+    return len(stamps), late, follower
+
+
+def _wait_for_follower_states(client: FoxgloveClient, count: int) -> None:
+    client.wait_for(lambda: len(client.received(FOLLOWER)) >= count, 30.0, f"{count} states")
 
 
 @pytest.mark.fleet
 def test_a_client_that_stops_reading_changes_neither_late_ticks_nor_the_recording(
     tmp_path: Path,
 ) -> None:
-    """Two runs, each watched on every channel, the view converting every state: by a
-    client that reads it all, and by one that stops reading (with a healthy client beside
-    it, which goes on getting every state)."""
+    """Two runs side by side (so the machine's load falls on both alike), each watched on
+    every channel, the view converting every state: one by a client that reads it all, one
+    by a client that stops reading, with a healthy client beside it that subscribes to the
+    follower and must go on getting its every state."""
     duration_s = 4.0
     expected = 2 * (round(duration_s * 50) + 1)
-    results = {}
-    for case in ("reading", "stuck"):
-        run, _, port, record = _start_run(tmp_path, case, duration_s)
-        with _connect(port, run) as healthy:
+    runs = {case: _start_run(tmp_path, case, duration_s) for case in ("reading", "stuck")}
+    results, healthy_got = {}, {}
+    with contextlib.ExitStack() as stack:
+        for case, (run, _, port, _) in runs.items():
+            healthy = stack.enter_context(_connect(port, run))
             healthy.channel_id(FOLLOWER)
             with healthy.changed:
                 topics = sorted({ch["topic"] for ch in healthy.channels.values()})
                 channel_ids = sorted(healthy.channels)
             if case == "stuck":
-                stuck = _stuck_client(port, channel_ids)
+                stack.callback(_stuck_client(port, channel_ids).close)
                 healthy.subscribe(FOLLOWER)
             else:
                 healthy.subscribe(*topics)
-            healthy.wait_for(lambda: len(healthy.received(FOLLOWER)) >= 100, 30.0,
-                             "100 states")
-            out = _finish(run)
-        if case == "stuck":
-            stuck.close()
+            healthy_got[case] = healthy
+        for client in healthy_got.values():
+            _wait_for_follower_states(client, 100)
+        outs = {case: _finish(run) for case, (run, *_) in runs.items()}
+        got = {m.log_time_ns for m in healthy_got["stuck"].received(FOLLOWER)}
+    for case, (run, _, _, record) in runs.items():
+        out = outs[case]
         assert run.returncode == 0, out
         assert "exited" not in out, "the view was not stopped in time, or died"
         view_log = record.with_name(f"{record.stem}.view.log").read_text()
         assert "served " in view_log, "the view ended without finishing"
         results[case] = _recorded(record)
-    (reading_states, reading_late), (stuck_states, stuck_late) = (
+    (reading_states, reading_late, _), (stuck_states, stuck_late, follower) = (
         results["reading"], results["stuck"])
+    # The healthy client beside the stuck one got the follower's every state from its first
+    # on (2 % allowed: the router drops a real-time state rather than block): a view held
+    # up by the stuck client would starve it too.
+    since = {stamp for stamp in follower if stamp >= min(got)}
+    assert len(since & got) >= 0.98 * len(since), (len(since), len(since & got))
     # States a loaded 2-core machine drops (a real-time robot drops rather than block) are
     # the machine's, not the view's: the run with a stuck client may lose no more than the
-    # one with a reading client, within the same 2 % of noise. A stuck client that blocked
-    # the view's subscription would back up the router and lose whole seconds of states.
+    # one with a reading client, within 2 % of noise. A stuck client that blocked the
+    # view's subscription would back up the router and lose whole seconds of states.
     assert reading_states >= 0.9 * expected, results
     assert stuck_states >= reading_states - expected // 50, results
-    # Late ticks on this shared 2-core machine come from its load (other test runs): a
-    # stuck client may add no more than that noise, 2 % of the states. One that blocked
-    # the fleet would make whole seconds of states late, or missing.
-    assert stuck_late <= reading_late + expected // 50, results
+    # Late ticks come from the machine's load (other processes, the other run), which falls
+    # on both runs: CI once saw 11 of 402 in one run of a pair and none in the other. A
+    # stuck client may add no more than an eighth of the states, half a second of the
+    # fleet's; one that blocked the fleet would make whole seconds of states late.
+    assert stuck_late <= reading_late + expected // 8, results
 
 
 # -- the command line ---------------------------------------------------------------------------
