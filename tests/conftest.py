@@ -2,9 +2,9 @@
 
 A test that starts a process or opens a zenoh session must be marked
 ``@pytest.mark.fleet``, so that ``pytest -m "not fleet"`` runs the pure tests alone. An
-unmarked test that tries either fails at once, naming the marker. Fleet tests run one at
-a time on one pytest-xdist worker; the pure tests run beside them on the other, at the
-lowest priority.
+unmarked test that tries either fails at once, naming the marker. Timed fleet tests run
+one at a time on one pytest-xdist worker; the pure tests, and the fleet tests marked
+``untimed`` too, run beside them on the other, at the lowest priority.
 """
 
 from __future__ import annotations
@@ -40,28 +40,44 @@ def _guarded(item: pytest.Item) -> ExitStack:
     return stack
 
 
+TIMED = "timed"
+BACKGROUND = "background"
+"""The two pytest-xdist groups: a real-time fleet's timing bounds are for one fleet on a
+loaded machine, so the timed fleet tests run one at a time; everything else (pure tests,
+and fleet tests marked ``untimed``: lockstep results, refusals, command-line contracts,
+their waits bounded in tens of seconds) runs beside them, at the lowest priority."""
+
+
+def _group(item: pytest.Item) -> str:
+    timed = (item.get_closest_marker("fleet") is not None
+             and item.get_closest_marker("untimed") is None)
+    return TIMED if timed else BACKGROUND
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Every fleet test in one group and every pure test in another: pytest-xdist's
-    ``loadgroup`` runs each group on one worker, one test at a time. Two fleets at once on
-    two cores would each starve the other (their timing bounds are for one fleet on a
-    loaded machine), and the pure tests' worker runs at the lowest priority
-    (``_yield_to_the_fleets``), so that it takes only the CPU the fleets leave."""
+    """Each test in its group: pytest-xdist's ``loadgroup`` runs a group on one worker, one
+    test at a time. Two real-time fleets at once on two cores would each starve the other;
+    the background worker runs at the lowest priority (``_yield_to_the_fleets``), so that
+    it takes only the CPU the timed fleet leaves. An ``untimed`` test must also be a
+    ``fleet`` one (the marker says where a fleet test runs, not that it is one)."""
     for item in items:
-        fleet = item.get_closest_marker("fleet") is not None
-        item.add_marker(pytest.mark.xdist_group("fleet" if fleet else "pure"))
+        if (item.get_closest_marker("untimed") is not None
+                and item.get_closest_marker("fleet") is None):
+            raise pytest.UsageError(f"{item.nodeid}: marked untimed but not fleet")
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
 
 
 _NICE = 19
-"""The pure tests' worker's niceness: CFS then gives a fleet's processes (niceness 0)
-some 98 % of a contended core."""
+"""The background worker's niceness: CFS then gives a fleet's processes (niceness 0)
+some 98 % of a contended core. The processes an untimed fleet test starts inherit it."""
 
 
 def _yield_to_the_fleets(item: pytest.Item) -> None:
-    """Lower this process to the lowest priority before its first pure test, when it is
-    a pytest-xdist worker (which, by the groups above, then runs no fleet test): a
+    """Lower this process to the lowest priority before its first background test, when
+    it is a pytest-xdist worker (which, by the groups above, then runs no timed test): a
     real-time fleet beside a busy core skipped ticks (CI: 136 of 301)."""
-    if (item.get_closest_marker("fleet") is None and "PYTEST_XDIST_WORKER" in os.environ
+    if (_group(item) == BACKGROUND and "PYTEST_XDIST_WORKER" in os.environ
             and os.getpriority(os.PRIO_PROCESS, 0) < _NICE):
         os.setpriority(os.PRIO_PROCESS, 0, _NICE)
 

@@ -185,6 +185,7 @@ def secure_router(tmp_path: Path) -> Iterator[tuple[str, FleetIdentities, dict[s
         router.wait(timeout=10)
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_a_copied_id_without_its_password_is_refused_and_with_another_password_ignored(
     secure_router: tuple[str, FleetIdentities, dict[str, Path]],
@@ -225,6 +226,7 @@ def test_a_copied_id_without_its_password_is_refused_and_with_another_password_i
     assert received == [COMMAND]
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_only_the_supervisor_may_command_run_the_clock_or_publish_the_scenario(
     secure_router: tuple[str, FleetIdentities, dict[str, Path]],

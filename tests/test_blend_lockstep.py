@@ -22,7 +22,7 @@ from robots.scenario import CommandConfig, load_scenario
 from robots.simulation import simulate
 from supervisor.offline.log_series import load_series
 
-pytestmark = pytest.mark.fleet
+pytestmark = [pytest.mark.fleet, pytest.mark.untimed]
 
 SCENARIO = """
 name = "blends"

@@ -137,6 +137,7 @@ BOMB_RSS_MB = 300.0
 BOMB_SECONDS = 10.0
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 @pytest.mark.parametrize("command", [*FILE_COMMANDS, "replay"])
 def test_the_bomb_costs_a_command_neither_a_gib_nor_seconds(
@@ -162,6 +163,7 @@ def many_channels(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_65535_channels_replay_in_seconds_not_minutes(
     many_channels: Path, router: str, tmp_path: Path,
@@ -174,6 +176,7 @@ def test_65535_channels_replay_in_seconds_not_minutes(
     assert ended.seconds < 60.0, ended
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_65535_channels_export_ends_in_one_line_naming_the_channel_limit(
     many_channels: Path, tmp_path: Path,
@@ -191,6 +194,7 @@ def test_65535_channels_export_ends_in_one_line_naming_the_channel_limit(
     assert "the log declares 65,535" in last
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 @pytest.mark.parametrize("command", ["info --scan", "analyze", "repair"])
 def test_65535_channels_read_in_linear_time(

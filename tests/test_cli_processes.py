@@ -76,6 +76,7 @@ class _StandIn:
         query.reply(query.key_expr, reply.model_dump_json())
 
 
+@pytest.mark.untimed
 def test_a_reader_that_closes_the_pipe_ends_the_command_quietly(sim_log: Path) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "supervisor.cli", "info", str(sim_log)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -86,6 +87,7 @@ def test_a_reader_that_closes_the_pipe_ends_the_command_quietly(sim_log: Path) -
     assert err == ""
 
 
+@pytest.mark.untimed
 def test_head_of_analyze_ends_without_a_traceback(sim_log: Path) -> None:
     result = subprocess.run(
         ["bash", "-c", f"{sys.executable} -m supervisor.cli analyze {sim_log} | head -n 1"],
@@ -95,6 +97,7 @@ def test_head_of_analyze_ends_without_a_traceback(sim_log: Path) -> None:
     assert "Traceback" not in result.stderr and "BrokenPipe" not in result.stderr
 
 
+@pytest.mark.untimed
 @pytest.mark.parametrize("verb", ["record", "replay"])
 def test_sigint_while_waiting_for_a_router_that_never_comes_says_so_and_exits_130(
     verb: str, sim_log: Path, tmp_path: Path
@@ -126,6 +129,7 @@ def test_sigint_while_waiting_for_a_router_that_never_comes_says_so_and_exits_13
             proc.wait()
 
 
+@pytest.mark.untimed
 def test_command_status_without_fleet_uses_the_only_fleet_alive(router: str) -> None:
     with zenoh.open(client_config(router)) as session, contextlib.ExitStack() as stack:
         _StandIn(session, "other", stack)
@@ -135,6 +139,7 @@ def test_command_status_without_fleet_uses_the_only_fleet_alive(router: str) -> 
         assert "fleet 'other'" in result.stdout
 
 
+@pytest.mark.untimed
 def test_command_status_without_fleet_lists_the_fleets_when_there_are_several(
     router: str,
 ) -> None:
@@ -149,6 +154,7 @@ def test_command_status_without_fleet_lists_the_fleets_when_there_are_several(
     assert "other, third" in line and "--fleet" in line
 
 
+@pytest.mark.untimed
 def test_command_status_of_a_fleet_not_there_names_the_ones_that_are(router: str) -> None:
     with zenoh.open(client_config(router)) as session, contextlib.ExitStack() as stack:
         _StandIn(session, "other", stack)
@@ -160,6 +166,7 @@ def test_command_status_of_a_fleet_not_there_names_the_ones_that_are(router: str
     assert "fleets alive there: other" in result.stderr
 
 
+@pytest.mark.untimed
 def test_command_set_json_prints_one_document_and_the_verdict_on_stderr(router: str) -> None:
     with zenoh.open(client_config(router)) as session, contextlib.ExitStack() as stack:
         _StandIn(session, "other", stack)
@@ -171,6 +178,7 @@ def test_command_set_json_prints_one_document_and_the_verdict_on_stderr(router: 
     assert result.stderr.startswith("accepted: starts at sim time 2.00 s")
 
 
+@pytest.mark.untimed
 def test_replay_onto_a_running_fleet_is_refused_unless_into_live(
     router: str, sim_log: Path
 ) -> None:

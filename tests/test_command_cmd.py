@@ -1,14 +1,12 @@
-"""``formation command`` against a live real-time fleet: set, shape, validation, health."""
+"""``formation command`` against a live real-time fleet: set, shape, validation. (What
+status says of a killed or hung robot: tests/test_faults.py.)"""
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
-import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -32,6 +30,7 @@ from fleet_helpers import (
 )
 from robots.controller import relative_position
 from robots.reference import Blend
+from supervisor.cli import main
 from supervisor.live.shapes import shape_slots
 from supervisor.offline.log_series import load_series
 
@@ -105,22 +104,36 @@ def _reached(robot_id: str, sim_time_s: float) -> Callable[[RobotState], bool]:
     return lambda s: s.robot_id == robot_id and s.sim_time_s >= sim_time_s
 
 
-def _send_every_invalid_request(endpoint: str, fleet: str) -> None:
+def _in_process(capsys: pytest.CaptureFixture[str], endpoint: str, fleet: str, *args: str
+                ) -> tuple[int, str, str]:
+    """``formation command ARGS`` run in this process (no interpreter to start for each of
+    a dozen requests; test_cli_processes covers the command as a process): its exit code,
+    stdout and stderr."""
+    capsys.readouterr()
+    try:
+        code = main(["command", *args, "--fleet", fleet, "--connect", endpoint])
+    except SystemExit as exc:  # argparse's usage errors
+        code = exc.code if isinstance(exc.code, int) else 1
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _send_every_invalid_request(capsys: pytest.CaptureFixture[str], endpoint: str,
+                                fleet: str) -> None:
     """Each of ``BAD_REQUESTS`` rejected with its reason, each of ``BAD_INPUT`` refused
     before it is sent, and four malformed payloads answered as such."""
     for args, reason in BAD_REQUESTS:
-        result = _command(endpoint, fleet, *args)
-        assert result.returncode == 1, (args, result.stdout, result.stderr)
-        assert result.stdout.startswith("rejected: "), result.stdout
-        assert reason in result.stdout, (args, result.stdout)
-        assert "Traceback" not in result.stderr
-        assert "request." not in result.stdout  # flags, not the request's fields
+        code, out, err = _in_process(capsys, endpoint, fleet, *args)
+        assert code == 1, (args, out, err)
+        assert out.startswith("rejected: "), out
+        assert reason in out, (args, out)
+        assert "request." not in out  # flags, not the request's fields
     for args, flag, reason in BAD_INPUT:
-        result = _command(endpoint, fleet, *args)
-        assert result.returncode == 2, (args, result.stdout, result.stderr)
-        (line,) = result.stderr.splitlines()
+        code, out, err = _in_process(capsys, endpoint, fleet, *args)
+        assert code == 2, (args, out, err)
+        (line,) = err.splitlines()
         assert flag in line and reason in line, (args, line)
-        assert result.stdout == "" and "Traceback" not in result.stderr
+        assert out == ""
     with zenoh.open(client_config(endpoint)) as session:
         for payload in MALFORMED:
             replies = [r.ok for r in session.get(request_key(fleet), payload=payload,
@@ -128,11 +141,12 @@ def _send_every_invalid_request(endpoint: str, fleet: str) -> None:
             (answer,) = [json.loads(r.payload.to_bytes()) for r in replies if r]
             assert answer["accepted"] is False
             assert answer["reason"].startswith("malformed request")
-    assert _command(endpoint, fleet, "set", "f1", "--l-m", "abc").returncode == 2  # usage
+    assert _in_process(capsys, endpoint, fleet, "set", "f1", "--l-m", "abc")[0] == 2  # usage
 
 
 def test_invalid_requests_change_nothing_then_a_set_follows_its_blend_and_a_shape_each_slot(
-    tmp_path: Path, write_scenario: Callable[[str, str], Path]
+    tmp_path: Path, write_scenario: Callable[[str, str], Path],
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     """One fleet, three phases: every invalid request rejected with its reason while the
     formation holds; a live set followed along its blend from the replied start, to the
@@ -143,7 +157,7 @@ def test_invalid_requests_change_nothing_then_a_set_follows_its_blend_and_a_shap
     try:
         with FleetWatcher(endpoint, "live") as watch:
             watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 1.0)
-            _send_every_invalid_request(endpoint, "live")
+            _send_every_invalid_request(capsys, endpoint, "live")
             set_s = _reply(_command(endpoint, "live", "set", "f1", "--l-m", "0.4",
                                     "--phi-deg", "130", "--duration-s", "3", "--json"))["start_s"]
             watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= set_s + 3.5,
@@ -197,61 +211,3 @@ def test_invalid_requests_change_nothing_then_a_set_follows_its_blend_and_a_shap
     topics = [m.topic for m in LogReader(record).messages()]
     assert topics.count(replies_key("live")) == len(BAD_REQUESTS) + len(MALFORMED) + 2
     assert "formation/live/robot/f1/command" in topics
-
-
-def _status(endpoint: str, fleet: str) -> dict[str, Any]:
-    """``command status --json`` of the fleet (its stderr in the failure, if any)."""
-    result = _command(endpoint, fleet, "status", "--json")
-    assert result.returncode == 0, result.stdout + result.stderr
-    status: dict[str, Any] = json.loads(result.stdout)
-    return status
-
-
-def _pid_of(fragment: str, endpoint: str) -> int:
-    (line,) = [p for p in processes_mentioning(endpoint) if fragment in p and "python" in p]
-    return int(line.split(":", 1)[0])
-
-
-def test_a_killed_leader_sends_its_follower_to_holding_and_a_restart_resumes_tracking(
-    tmp_path: Path, write_scenario: Callable[[str, str], Path]
-) -> None:
-    scenario, endpoint = _fleet(write_scenario, "health", 12.0)
-    record = tmp_path / "health.mcap"
-    run = start_fleet(scenario, record, endpoint)
-    restarted: subprocess.Popen[bytes] | None = None
-    try:
-        with FleetWatcher(endpoint, "health") as watch:
-            watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 2.0)
-            _, last_before = watch.wait_for(lambda s: s.robot_id == "leader")
-            killed_ns = time.time_ns()
-            os.kill(_pid_of("--id leader", endpoint), signal.SIGKILL)
-            i, held = watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "holding",
-                                     timeout_s=5.0)
-            timeout_s = 0.3
-            assert (held.stamp_ns - killed_ns) / 1e9 <= timeout_s + 3 / 50
-            # Its own follower sees it stopped and keeps following it.
-            watch.wait_for(lambda s: s.robot_id == "f2" and s.mode == "tracking", after=i)
-            status = _status(endpoint, "health")
-            alive = {r["robot_id"]: r["alive"] for r in status["robots"]}
-            assert alive == {"leader": False, "f1": True, "f2": True, "f3": True}
-            restarted = subprocess.Popen(
-                [sys.executable, "-m", "supervisor.cli", "robot", str(scenario), "--id",
-                 "leader", "--connect", endpoint],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            )
-            j, first = watch.wait_for(lambda s: s.robot_id == "leader" and s.seq > last_before.seq,
-                                      after=i, timeout_s=20.0)
-            watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking", after=j)
-            status = _status(endpoint, "health")
-            assert all(r["alive"] for r in status["robots"])
-            # The restarted leader carried on from where it was, not from its start pose.
-            last = [s for s in watch.states[:i] if s.robot_id == "leader"][-1]
-            assert abs(first.pose.x_m - last.pose.x_m) < 0.01
-            assert first.seq == last.seq + 1
-    finally:
-        out = _finish(run, endpoint)
-        if restarted is not None:
-            restarted.wait(timeout=30)
-    assert "robot 'leader' exited with signal SIGKILL" in out
-    f1 = load_series(record).robots["f1"]
-    assert "holding" in f1.modes and f1.modes[-1] == "tracking"

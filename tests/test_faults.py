@@ -136,6 +136,8 @@ def test_a_killed_follower_with_restart_on_failure_rejoins_where_it_was(
 def test_a_killed_fleet_leader_with_restart_sends_followers_to_holding_and_back(
     fleet: Callable[..., Fleet],
 ) -> None:
+    """f1 holds while its leader is gone; f2, whose leader f1 still publishes, keeps
+    tracking; the restarted leader carries on from its last state, and f1 tracks it."""
     f = fleet("killl", leader={"restart": "on-failure"})
     n = len(f.watch.states)
     leader = f.pid("--id leader")
@@ -145,12 +147,22 @@ def test_a_killed_fleet_leader_with_restart_sends_followers_to_holding_and_back(
     os.kill(leader, signal.SIGSTOP)
     i, held = f.watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "holding", after=n)
     assert (held.stamp_ns - stopped_ns) / 1e9 < 0.3 + 0.1
+    f.watch.wait_for(lambda s: s.robot_id == "f2" and s.mode == "tracking", after=i)
+    last = [s for s in f.watch.states[:i] if s.robot_id == "leader"][-1]
     os.kill(leader, signal.SIGKILL)
-    f.watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking", after=i,
+    j, first = f.watch.wait_for(lambda s: s.robot_id == "leader" and s.seq > last.seq,
+                                after=i, timeout_s=30.0)
+    # Resumed (the supervisor's resume answer), not started again from its start pose.
+    assert first.seq == last.seq + 1
+    assert abs(first.pose.x_m - last.pose.x_m) < 0.01
+    f.watch.wait_for(lambda s: s.robot_id == "f1" and s.mode == "tracking", after=j,
                      timeout_s=30.0)
+    assert all(r["alive"] for r in f.status()["robots"])
     out = f.finish(interrupt=True, expect=130)
     assert "robot 'leader' exited with signal SIGKILL" in out
     assert "restarting robot 'leader'" in out
+    f1 = load_series(f.record).robots["f1"]
+    assert "holding" in f1.modes and f1.modes[-1] == "tracking"
 
 
 def test_a_killed_supervisor_stops_the_run_cleanly_and_the_recording_is_finished(

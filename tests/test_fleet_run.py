@@ -108,6 +108,7 @@ PAPER_LOCKSTEP = PAPER_GAINS_15.replace("duration_s = 10.0", "duration_s = 4.0")
 """The paper's fleet for 200 ticks: every one of them is compared, as 500 would be."""
 
 
+@pytest.mark.untimed
 @pytest.mark.parametrize("toml", [PAPER_LOCKSTEP, CHAIN_WITH_COMMANDS], ids=["paper", "chain"])
 def test_a_lockstep_run_equals_the_sampled_simulation_at_every_tick(
     tmp_path: Path, write_scenario: Callable[[str], Path], toml: str
@@ -193,6 +194,7 @@ def test_sigint_to_the_launcher_mid_run_finishes_the_recording_and_leaves_no_pro
     assert not processes_mentioning(endpoint)
 
 
+@pytest.mark.untimed
 def test_two_fleets_on_different_ports_do_not_hear_each_other(
     tmp_path: Path, write_scenario: Callable[[str, str], Path]
 ) -> None:

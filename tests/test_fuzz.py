@@ -1072,6 +1072,7 @@ _HOSTILE_PAYLOADS = [
 ]
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_robot_node_callbacks_count_every_hostile_payload_as_rejected(
     follower_node: RobotNode,
@@ -1097,6 +1098,7 @@ def test_robot_node_callbacks_count_every_hostile_payload_as_rejected(
         assert _fed(node, callback, message.model_dump_json().encode(), key) == 1
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_robot_node_callbacks_accept_valid_messages_without_a_rejection(
     follower_node: RobotNode,
@@ -1109,6 +1111,7 @@ def test_robot_node_callbacks_accept_valid_messages_without_a_rejection(
     assert node.inbox.latest["leader"] == _LEADER_STATE
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 @_FEW
 @given(data=st.data())

@@ -54,6 +54,7 @@ def _assert_equals_the_sampled_simulation(scenario: Path, record: Path) -> None:
         assert np.abs(series.pose[first, :2] - trace.pose[:, i, :2]).max() <= 1e-9, rid
 
 
+@pytest.mark.untimed
 def test_a_rehearsal_runs_every_host_with_its_own_router_and_equals_the_sampled_simulation(
     tmp_path: Path,
 ) -> None:
@@ -81,6 +82,7 @@ def _status_until(endpoint: str, wanted: list[str], timeout_s: float = 60.0) -> 
     raise AssertionError(f"status never showed {wanted} within {timeout_s} s:\n{text}")
 
 
+@pytest.mark.untimed
 def test_one_launcher_per_host_waits_for_the_other_host_then_completes_the_same_run(
     tmp_path: Path,
 ) -> None:
@@ -114,6 +116,7 @@ def test_one_launcher_per_host_waits_for_the_other_host_then_completes_the_same_
     _assert_equals_the_sampled_simulation(scenario, record)
 
 
+@pytest.mark.untimed
 def test_the_holder_of_a_token_behind_another_hosts_router_is_found_through_it() -> None:
     # An operator on host b asks its own router who holds the supervisor's token: that
     # router lists host a's router, which is asked in turn and names the session.

@@ -4,6 +4,7 @@ files cut short, and what injected network delay costs."""
 from __future__ import annotations
 
 import json
+import subprocess
 from collections.abc import Callable
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from fleet_helpers import formation, free_endpoint
+from fleet_helpers import free_endpoint, start_fleet
 from supervisor.cli import main
 
 pytestmark = pytest.mark.fleet
@@ -41,14 +42,11 @@ phi_deg = 180.0
 """
 
 
-def _run(write_scenario: Callable[[str, str], Path], tmp: Path, name: str, delay: float,
-         jitter: float = 0.0) -> Path:
+def _start(write_scenario: Callable[[str, str], Path], tmp: Path, name: str, delay: float,
+           jitter: float = 0.0) -> tuple[subprocess.Popen[str], Path]:
     scenario = write_scenario(LIVE.format(name=name, delay=delay, jitter=jitter), name)
     record = tmp / f"{name}.mcap"
-    result = formation("run", str(scenario), "--record", str(record), "--listen",
-                       free_endpoint(), "--quiet")
-    assert result.returncode == 0, result.stdout
-    return record
+    return start_fleet(scenario, record, free_endpoint()), record
 
 
 def _analyze(path: Path, tmp: Path, *extra: str) -> dict:  # type: ignore[type-arg]
@@ -67,8 +65,19 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         p.write_text(text)
         return p
 
-    return {"clean": _run(write, tmp, "clean", 0.0),
-            "delayed": _run(write, tmp, "delayed", 100.0, 10.0)}
+    # Side by side: the 100 ms of injected delay is what tells them apart, not the load.
+    started = {"clean": _start(write, tmp, "clean", 0.0),
+               "delayed": _start(write, tmp, "delayed", 100.0, 10.0)}
+    try:
+        for run, _ in started.values():
+            out, _ = run.communicate(timeout=120)
+            assert run.returncode == 0, out
+    finally:
+        for run, _ in started.values():
+            if run.poll() is None:
+                run.kill()
+                run.wait()
+    return {name: record for name, (_, record) in started.items()}
 
 
 def test_analyze_figures_equal_an_independent_computation_from_the_raw_mcap_fields(

@@ -20,7 +20,7 @@ from bus.session import client_config
 from fleet_helpers import free_endpoint, two_hosts_chain, wait_alive
 from supervisor.cli import main
 
-pytestmark = pytest.mark.fleet
+pytestmark = [pytest.mark.fleet, pytest.mark.untimed]
 
 RUN_TIMEOUT_S = 120.0
 """Bound on one launcher's whole run (a 2 s lockstep run takes about 6 s here; a loaded

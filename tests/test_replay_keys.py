@@ -97,6 +97,7 @@ def test_thousands_of_bad_topics_make_a_bounded_number_of_warning_lines(
                             "publish on")
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_a_replayed_wildcard_topic_reaches_no_other_fleets_subscribers(tmp_path: Path) -> None:
     path = tmp_path / "crafted.mcap"

@@ -167,6 +167,7 @@ LOCKSTEP_CHAIN = circle_chain(
     commands=[{"at_s": 45.0, "robot": "f2", "phi_deg": 150.0, "duration_s": 2.0}])
 
 
+@pytest.mark.untimed
 def test_a_lockstep_run_through_a_router_restart_still_equals_the_sampled_simulation(
     tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:

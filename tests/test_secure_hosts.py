@@ -287,6 +287,7 @@ def linked_routers(tmp_path: Path) -> Iterator[tuple[Path, FleetIdentities, Host
         yield linked.scenario, linked.ids, linked.folders
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_on_the_far_hosts_router_strangers_cannot_connect_nor_link_and_a_robot_says_only_its_state(
     linked_routers: tuple[Path, FleetIdentities, HostFolders],
@@ -378,6 +379,7 @@ def _answering(watch: _Watch, expected: int) -> int:
     return count
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_under_secure_a_hosts_launcher_counts_the_routers_it_reaches_and_a_recorder_only_its_token(
     tmp_path: Path,
@@ -496,6 +498,7 @@ class _Rogue(threading.Thread):
                                                   wait=False)))
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_a_secure_rehearsal_of_two_hosts_holds_off_a_rogue_on_the_far_host_and_equals_simulate(
     tmp_path: Path,
@@ -539,6 +542,7 @@ def _messages(path: Path) -> Counter[tuple[str, bytes]]:
                        in make_reader(f).iter_messages(log_time_order=False))
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_a_secure_rehearsal_recorded_per_host_writes_each_hosts_file_and_equals_simulate(
     capsys: pytest.CaptureFixture[str], tmp_path: Path,
@@ -565,6 +569,7 @@ def test_a_secure_rehearsal_recorded_per_host_writes_each_hosts_file_and_equals_
     _assert_equals_the_sampled_simulation(scenario, merged)
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_one_launcher_per_host_shares_the_folders_of_secure_init_and_completes_the_run(
     tmp_path: Path,

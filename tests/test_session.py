@@ -28,6 +28,7 @@ def test_a_missing_config_file_is_a_session_error_naming_it(tmp_path: Path) -> N
         client_config(extra_config=tmp_path / "missing.json5")
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_a_client_that_may_not_wait_for_its_router_fails_to_open_with_a_session_error() -> None:
     config = client_config(free_endpoint(), wait_for_router=False)

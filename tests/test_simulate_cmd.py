@@ -77,6 +77,7 @@ def test_a_bad_scenario_exits_2_with_one_line_naming_file_and_field(
     assert not path.with_suffix(".mcap").exists()
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_the_installed_command_prints_no_traceback_for_a_missing_file(tmp_path: Path) -> None:
     result = subprocess.run(

@@ -113,6 +113,7 @@ def test_a_secure_fleet_runs_over_mutual_tls_with_its_passwords_inside_it(
     assert not (tmp_path / "tls-secure.secure").exists()  # the run's credentials went with it
 
 
+@pytest.mark.untimed
 def test_clients_the_fleet_did_not_certify_or_that_distrust_the_router_are_refused(
     pki: Path,
 ) -> None:

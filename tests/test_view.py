@@ -139,6 +139,7 @@ def test_a_receive_only_view_refuses_every_service_naming_the_operator_config() 
             operator.call(action, b'{"robot": "follower", "l_m": 0.4}')
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_the_app_link_is_the_one_the_sdk_makes() -> None:
     server = FoxgloveServer("127.0.0.1:0", name="test")
@@ -152,6 +153,7 @@ def test_the_app_link_is_the_one_the_sdk_makes() -> None:
 # -- the live view --------------------------------------------------------------------------
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_the_view_advertises_every_fleet_topic_with_its_schema_name_and_encoding(
     live: tuple[FoxgloveClient, str, subprocess.Popen[str]],
@@ -197,6 +199,7 @@ def test_a_subscribed_client_receives_every_state_at_the_fleet_rate(
         s.stamp_ns for s in states]
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_a_frame_transform_translation_equals_the_pose_in_the_state_of_the_same_stamp(
     live: tuple[FoxgloveClient, str, subprocess.Popen[str]],
@@ -224,6 +227,7 @@ def test_a_frame_transform_translation_equals_the_pose_in_the_state_of_the_same_
     assert matched >= 90
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_a_set_service_call_is_accepted_and_changes_the_follower_reference(
     live: tuple[FoxgloveClient, str, subprocess.Popen[str]],
@@ -250,6 +254,7 @@ def test_a_set_service_call_is_accepted_and_changes_the_follower_reference(
     client.wait_for(changed, 20.0, "the follower to track l* = 0.42 m, phi* = 150 deg")
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_a_bad_set_is_rejected_with_the_reason_formation_command_gives(
     live: tuple[FoxgloveClient, str, subprocess.Popen[str]],
@@ -270,6 +275,7 @@ def test_a_bad_set_is_rejected_with_the_reason_formation_command_gives(
         assert f"rejected: {flag_names(reply['reason'])}\n" == cli.stdout
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_the_status_service_answers_with_the_supervisor_s_fleet_status(
     live: tuple[FoxgloveClient, str, subprocess.Popen[str]],
@@ -454,6 +460,7 @@ def test_a_client_that_stops_reading_changes_neither_late_ticks_nor_the_recordin
 # -- the command line ---------------------------------------------------------------------------
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 @pytest.mark.parametrize("verb", [["view"], ["run", "--duration-s", "1"]])
 def test_a_bad_foxglove_address_or_a_port_in_use_is_one_line_and_exit_2(
@@ -505,6 +512,7 @@ def test_write_layout_writes_the_layout_of_the_scenario_s_fleet(tmp_path: Path) 
         2 * len(followers))
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_under_secure_the_launched_view_sees_the_fleet_but_is_receive_only(
     tmp_path: Path,
@@ -523,6 +531,7 @@ def test_under_secure_the_launched_view_sees_the_fleet_but_is_receive_only(
         _finish(run)
 
 
+@pytest.mark.untimed
 @pytest.mark.fleet
 def test_under_secure_a_view_given_the_operator_config_operates_the_fleet(
     tmp_path: Path,
