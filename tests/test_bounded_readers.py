@@ -5,6 +5,7 @@ exit 2 or with the file's good part read and the rest named; never a traceback."
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -74,9 +75,9 @@ def test_an_odd_channel_ends_in_one_line_or_is_read_past_never_a_traceback(
     log = tmp_path / f"{odd}.mcap"
     write_odd_channels(log, odd)
     out = tmp_path / "out.mcap"
-    t0 = time.monotonic()
+    t0 = time.process_time()  # CPU time: the pure tests run at niceness 19
     code = main(_args(command, log, out))
-    seconds = time.monotonic() - t0
+    seconds = time.process_time() - t0
     captured = capsys.readouterr()
     assert "Traceback" not in captured.err
     assert seconds < 10.0  # a 100,000-level key once cost gigabytes and minutes
@@ -112,20 +113,27 @@ class _Ended:
 
 
 def _measured(args: list[str], timeout_s: float, cwd: Path) -> _Ended:
-    """Run ``formation ARGS``; its exit code, wall time and peak resident memory (its own,
-    from ``wait4``), killed at ``timeout_s`` (then the test fails on the time)."""
+    """Run ``formation ARGS``; its exit code, CPU time and peak resident memory (its own,
+    from ``wait4``). CPU time, not wall time: these tests run beside the timed fleets at
+    niceness 19, where a process can wait seconds for a core. A hang costs no CPU: the
+    process is killed at ``timeout_s`` of wall time, and then its seconds are infinite."""
     out, err = cwd / "stdout.txt", cwd / "stderr.txt"
+    killed = threading.Event()
+
+    def kill(pid: int) -> None:
+        killed.set()
+        os.kill(pid, signal.SIGKILL)
+
     with out.open("w") as o, err.open("w") as e:
-        t0 = time.monotonic()
         proc = subprocess.Popen([sys.executable, "-m", "supervisor.cli", *args], stdout=o,
                                 stderr=e, cwd=cwd)
-        timer = threading.Timer(timeout_s, os.kill, (proc.pid, signal.SIGKILL))
+        timer = threading.Timer(timeout_s, kill, (proc.pid,))
         timer.start()
         try:
             _, status, usage = os.wait4(proc.pid, 0)
         finally:
             timer.cancel()
-        seconds = time.monotonic() - t0
+    seconds = math.inf if killed.is_set() else usage.ru_utime + usage.ru_stime
     proc.returncode = os.waitstatus_to_exitcode(status)
     return _Ended(proc.returncode, seconds, usage.ru_maxrss / 1024.0,
                   out.read_text(), err.read_text())

@@ -48,16 +48,17 @@ def _chunk(data: bytes, stated: int, compression: str = "zstd", crc: int = 0) ->
 
 
 def _peak_bytes(action: object) -> tuple[int, float]:
-    """Peak Python memory and seconds taken by ``action()`` (expected to raise)."""
+    """Peak Python memory and CPU seconds taken by ``action()`` (expected to raise): CPU
+    time, which a loaded machine does not stretch (the pure tests run at niceness 19)."""
     tracemalloc.start()
-    t0 = time.monotonic()
+    t0 = time.process_time()
     try:
         with pytest.raises(InflateError):
             action()  # type: ignore[operator]
     finally:
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-    return peak, time.monotonic() - t0
+    return peak, time.process_time() - t0
 
 
 def test_the_bound_is_the_inflation_ratio_of_the_compressed_bytes_with_a_floor() -> None:

@@ -38,10 +38,10 @@ def test_a_log_whose_ideal_run_exceeds_the_bound_is_refused_in_one_line(
         for seq, t_s in enumerate([0.0, 0.0001, 1e6]):  # the last one a spoof "from the future"
             writer.write(state_key("paper", "leader"), _state("leader", seq, t_s),
                          log_time_ns=seq + 1)
-    started = time.monotonic()
+    started = time.process_time()  # CPU time: the pure tests run at niceness 19
     code = main(["analyze", str(path), "--against-ideal"])
     err = capsys.readouterr().err.splitlines()
-    assert time.monotonic() - started < 5.0
+    assert time.process_time() - started < 5.0
     assert code == 2
     assert err[-1].startswith("formation analyze: --against-ideal: the ideal run of 2 robots "
                               "to the log's newest state at 1e+06 s, at 10000 Hz, would take "

@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import pytest
 
@@ -17,6 +18,7 @@ from robots.scenario import (
     MAX_COMMANDS,
     MAX_NESTING,
     MAX_SCENARIO_BYTES,
+    Scenario,
     load_scenario,
     parse_scenario,
 )
@@ -75,10 +77,10 @@ def test_more_commands_than_the_limit_are_refused_before_validation() -> None:
         "robots": [{"id": "a"}, {"id": "b", "leader": "a"}],
         "commands": [{"at_s": 1.0, "robot": "b", "l_m": 0.5}] * (MAX_COMMANDS + 1),
     }
-    started = time.monotonic()
-    with pytest.raises(ScenarioError, match=f"more than the limit of {MAX_COMMANDS}"):
+    with (mock.patch.object(Scenario, "model_validate", side_effect=AssertionError(
+              "the commands were validated before they were counted")),
+          pytest.raises(ScenarioError, match=f"more than the limit of {MAX_COMMANDS}")):
         parse_scenario(data)
-    assert time.monotonic() - started < 0.5
     data["commands"] = data["commands"][:MAX_COMMANDS]
     assert len(parse_scenario(data).commands) == MAX_COMMANDS
 
@@ -89,23 +91,24 @@ def test_a_dotted_key_100000_levels_deep_is_refused_at_once(
     write_scenario: WriteScenario, form: str,
 ) -> None:
     path = write_scenario(form.format(".".join(["a"] * 100_000)), "deep")
-    started = time.monotonic()
+    started = time.process_time()
     with pytest.raises(ScenarioError, match=f"more than {MAX_NESTING} parts, beyond the "
                                             "nesting limit"):
         load_scenario(path)
-    assert time.monotonic() - started < 1.0  # tomllib would take minutes and gigabytes
+    assert time.process_time() - started < 1.0  # tomllib would take minutes and gigabytes
 
 
 @pytest.mark.parametrize("value", ['"{}"', "'{}'"], ids=["basic string", "literal string"])
 def test_a_long_string_value_is_read_at_once(write_scenario: WriteScenario, value: str) -> None:
     """The nesting check starts a try only where a key can start: one per character of
-    a 500 kB run of key characters took minutes (22 s at 100 kB), linear it takes 10 ms,
-    and 1 s is room enough for a loaded machine."""
+    a 500 kB run of key characters took minutes (22 s at 100 kB), linear it takes 10 ms.
+    The bound is on this process's CPU time, which a loaded machine does not stretch (the
+    pure tests run at niceness 19, and wall time there waited seconds for a core)."""
     path = write_scenario(f"on_failure = {value.format('x' * 500_000)}\n", "long")
-    started = time.monotonic()
+    started = time.process_time()
     with pytest.raises(ScenarioError, match="on_failure"):
         load_scenario(path)
-    assert time.monotonic() - started < 1.0
+    assert time.process_time() - started < 1.0
 
 
 def test_a_key_at_the_nesting_limit_is_parsed_as_usual(write_scenario: WriteScenario) -> None:

@@ -527,10 +527,12 @@ class _Watch:
             else:
                 self._alive.discard(key)
 
-    def alive_count(self) -> int:
-        """How many liveliness tokens of the fleet are up (robots, recorder, supervisor)."""
+    def seen_count(self) -> int:
+        """How many of the fleet's tokens have been up at any time since the watch began:
+        a short run's first robot can be done and gone before the last one is up, or
+        before the launcher next looks."""
         with self._lock:
-            return len(self._alive)
+            return len(self._seen)
 
     def is_alive(self, key: str) -> bool:
         with self._lock:
@@ -1059,7 +1061,7 @@ def _watch_run(fleet: _Fleet, watch: _Watch, run: _Run, progress: _Progress,
         if shutdown.wait(POLL_S):
             print(f"\n{shutdown.signal_name}: stopping the fleet", file=out)
             return _Outcome(EXIT_INTERRUPTED)
-        if not all_alive and watch.alive_count() >= expected:
+        if not all_alive and watch.seen_count() >= expected:
             all_alive = True
             print(f"all {len(run.scenario.robots)} robots alive after "
                   f"{time.monotonic() - t0:.2f} s", file=out)
