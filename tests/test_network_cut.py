@@ -9,6 +9,7 @@ cuts, one after another (``CUTS``: the link down, or every packet dropped, for l
 the lease and for longer), and each cut's checks look only at the probe's events since
 the previous cut ended. Needs root (``ip netns add``); skipped elsewhere.
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -42,8 +43,9 @@ RECOVERY_S = 30.0
 formation, a leader state a lease after the cut): each comes under 4 s after the restore
 here; the rest is for a loaded 2-core machine."""
 DURATION_S = 90.0
-"""The run's length: the four cuts end about 25 s into it here, the rest is for a loaded
-2-core machine (processes end after ``netns.LIFETIME_S``, 120 s, whatever happens)."""
+"""The run's length: the four cuts end 25 s into it here, 37 s beside another suite's run;
+the rest is for a more loaded 2-core machine (every process ends after
+``netns.LIFETIME_S``, 120 s, whatever happens)."""
 REPO = Path(__file__).resolve().parent.parent
 PROBE = Path(__file__).resolve().parent / "netns_probe.py"
 
