@@ -3,19 +3,23 @@ process checks."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from bus.messages import RobotState
-from bus.session import client_config
+from bus.session import ShutdownFlag, client_config
+from robots.node.robot import RobotNode
+from robots.scenario import Scenario
 from robots.scenario_toml import scenario_toml
 
 __all__ = [
@@ -27,6 +31,7 @@ __all__ = [
     "follower",
     "formation",
     "free_endpoint",
+    "isolated_robot_node",
     "processes_mentioning",
     "refusal",
     "start_fleet",
@@ -223,3 +228,24 @@ def refusal(cfg: zenoh.Config) -> str | None:
         return str(exc)
     with session:
         return None if session.info.routers_zid() else "no router"
+
+
+@contextlib.contextmanager
+def isolated_robot_node(robot_id: str, fleet: str) -> Iterator[RobotNode]:
+    """The paper scenario's ``robot_id`` as a ``RobotNode`` on an isolated peer session (no
+    endpoints, no scouting): its callbacks and its tick's steps called by the test.
+    ShutdownFlag installs signal handlers; the previous ones are restored."""
+    config = zenoh.Config()
+    for key, value in {"mode": "peer", "scouting/multicast/enabled": False,
+                       "scouting/gossip/enabled": False, "listen/endpoints": [],
+                       "connect/endpoints": []}.items():
+        config.insert_json5(key, json.dumps(value))
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    session = zenoh.open(config)
+    try:
+        with RobotNode(Scenario(), robot_id, session, fleet, ShutdownFlag()) as node:
+            yield node
+    finally:
+        session.close()
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)

@@ -12,7 +12,6 @@ import io
 import json
 import math
 import re
-import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -21,7 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import zenoh
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel
@@ -53,7 +51,7 @@ from bus.messages import (
 )
 from bus.recording import LoggedMessage, LogReader, LogWriter
 from bus.recording.replay import ReplayError, ReplayPlan, TopicFilter
-from bus.session import ShutdownFlag
+from fleet_helpers import isolated_robot_node
 from robots.errors import LogError, ScenarioError
 from robots.node.robot import RobotNode
 from robots.rules import why_from_the_future
@@ -1038,22 +1036,8 @@ class _Sample:
 
 @pytest.fixture(scope="module")
 def follower_node() -> Iterator[RobotNode]:
-    """The paper scenario's follower on an isolated peer session (no endpoints, no
-    scouting). ShutdownFlag installs signal handlers; the previous ones are restored."""
-    config = zenoh.Config()
-    for key, value in {"mode": "peer", "scouting/multicast/enabled": False,
-                       "scouting/gossip/enabled": False, "listen/endpoints": [],
-                       "connect/endpoints": []}.items():
-        config.insert_json5(key, json.dumps(value))
-    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    session = zenoh.open(config)
-    try:
-        with RobotNode(Scenario(), "follower", session, "fuzz", ShutdownFlag()) as node:
-            yield node
-    finally:
-        session.close()
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
+    with isolated_robot_node("follower", "fuzz") as node:
+        yield node
 
 
 def _fed(node: RobotNode, callback: Callable[[Any], None], data: bytes, key: str) -> int:
