@@ -12,6 +12,7 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, Footer, McapRecord, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
+from mcap.summary import Summary
 from pydantic import BaseModel
 
 from bus.keys import parse_key
@@ -233,15 +234,20 @@ class LogReader:
             return None
         return None
 
+    def summary(self) -> Summary | None:
+        """The file's summary section (channels, statistics, chunk indexes), read without
+        a message; None for a file without a readable one (cut short, say)."""
+        try:
+            with self.path.open("rb") as f:
+                return make_reader(f).get_summary()
+        except _SUMMARY_ERRORS:
+            return None
+
     def declared_topics(self) -> list[str] | None:
         """The topic of every channel the file's summary declares, without reading a
         message (a command can refuse a file it cannot handle before a pass over it);
         None for a file without a readable summary."""
-        try:
-            with self.path.open("rb") as f:
-                summary = make_reader(f).get_summary()
-        except _SUMMARY_ERRORS:
-            return None
+        summary = self.summary()
         if summary is None:
             return None
         return [channel.topic for channel in summary.channels.values()]

@@ -42,7 +42,7 @@ class Progress:
         self._last = 0.0
         self._shown = False
 
-    def update(self, done: float, total: float, extra: str = "") -> None:
+    def update(self, done: float, total: float | None, extra: str = "") -> None:
         now = time.monotonic()
         elapsed = now - self._t0
         if elapsed < self._delay_s or now - self._last < self._interval_s:
@@ -51,8 +51,13 @@ class Progress:
         self._shown = True
         self._write(self.line(done, total, elapsed, extra))
 
-    def line(self, done: float, total: float, elapsed_s: float, extra: str = "") -> str:
-        """The progress text: counts (ints) as whole numbers, amounts (floats) to 0.1."""
+    def line(self, done: float, total: float | None, elapsed_s: float, extra: str = "") -> str:
+        """The progress text: counts (ints) as whole numbers, amounts (floats) to 0.1; with
+        no ``total`` (not known), ``done`` alone."""
+        if total is None:
+            shown = f"{done:,}" if isinstance(done, int) else f"{done:,.1f}"
+            return (f"{self._label}: {shown}{self._unit}"
+                    f"  {elapsed_s:.1f} s{('  ' + extra) if extra else ''}")
         pct = 100.0 * done / total if total > 0 else 100.0
         counts = isinstance(done, int) and isinstance(total, int)
         shown = f"{done:,}/{total:,}" if counts else f"{done:,.1f}/{total:,.1f}"

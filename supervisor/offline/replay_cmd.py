@@ -1,8 +1,17 @@
 """``formation replay``: republish a recording on a live zenoh network at any speed.
 
+The recording is streamed: each message is read, chosen (``bus.recording.replay``) and
+sent in turn, so the first one goes out as soon as the session is open and memory stays
+bounded whatever the recording's length. What a replay says before it starts (how many
+messages over how long, the topics it skips, the fleets it publishes onto) comes from the
+files' summaries; a file without one (cut short) is replayed without a total, and what
+only a full read can tell is said at the end of the first pass.
+
 A replay onto the keys of a fleet that is running (a supervisor or robot of it alive on
 the router) would mix old states into the live ones, and into the live recording: it is
-refused unless asked for with ``into_live``.
+refused unless asked for with ``into_live``, before it starts for the fleets the summary
+names, and before the first message onto any other (a raw message's key, a file without
+a summary).
 
 A file cannot make it slow or deaf: keys and publishers are bounded as
 ``supervisor.offline.republish`` says, and SIGINT/SIGTERM ends it between two messages,
@@ -21,17 +30,26 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import ExitStack
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
 from bus.keys import parse_key, settle_key
+from bus.presence import running_fleets
 from bus.recording import LoggedMessage, LogReader
 from bus.recording.merge import LogSet
-from bus.recording.replay import ReplayError, ReplayPlan, replay
+from bus.recording.raw import is_raw_channel
+from bus.recording.replay import (
+    Lateness,
+    ReplayError,
+    ReplaySelection,
+    ReplayStream,
+    replay,
+    skip_warnings,
+)
 from bus.session import ShutdownFlag, client_config, open_session
 from robots.errors import LogError
 from supervisor.offline.progress import Progress
@@ -45,62 +63,214 @@ from supervisor.offline.republish import (
     target_fleets,
 )
 
-__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS", "live_refusal",
-           "received_messages", "run_replay", "target_fleets"]
+__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS",
+           "ReceivedMessages", "live_refusal", "received_messages", "run_replay",
+           "target_fleets"]
+
+_PROGRESS_EVERY = 200
+"""Messages read between two progress updates (the first comes with the first read)."""
 
 
 class _ShutdownRequestedError(Exception):
     """SIGINT/SIGTERM came while messages were being read or sent."""
 
 
+class _LiveFleetError(Exception):
+    """A message was about to go out onto the keys of a fleet that runs."""
+
+    def __init__(self, fleet: str) -> None:
+        super().__init__(fleet)
+        self.fleet = fleet
+
+
 class _Sender(Sender):
-    """A ``Sender`` that raises ``_ShutdownRequestedError`` once ``shutdown`` is requested."""
+    """A ``Sender`` that raises ``_ShutdownRequestedError`` once ``shutdown`` is requested,
+    and ``_LiveFleetError`` for a key of one of the ``running`` fleets (None: any key)."""
 
     def __init__(self, session: zenoh.Session, declarations: ExitStack,
-                 shutdown: ShutdownFlag) -> None:
+                 shutdown: ShutdownFlag, running: set[str] | None) -> None:
         super().__init__(session, declarations)
         self._shutdown = shutdown
+        self._running = running
 
     def __call__(self, key: str, data: bytes) -> None:
         if self._shutdown.requested:
             raise _ShutdownRequestedError
+        if self._running and (info := parse_key(key)) is not None \
+                and info.fleet in self._running:
+            raise _LiveFleetError(info.fleet)
         super().__call__(key, data)
 
 
-def received_messages(messages: Iterable[LoggedMessage]) -> tuple[list[LoggedMessage], int]:
-    """``messages`` with each raw one on the topic it came on, with its bytes
-    (``LoggedMessage.received``); and how many raw ones had a damaged envelope (left out)."""
-    kept = []
-    damaged = 0
-    for m in messages:
-        if m.raw:
-            try:
-                topic, data = m.received()
-            except LogError:
-                damaged += 1
-                continue
-            m = dataclasses.replace(m, topic=topic, data=data, raw=False)
-        kept.append(m)
-    return kept, damaged
+class ReceivedMessages:
+    """``messages`` one at a time, each raw one on the topic it came on, with its bytes
+    (``LoggedMessage.received``); ``damaged`` counts the raw ones left out as their
+    envelope is damaged."""
 
+    def __init__(self, messages: Iterable[LoggedMessage]) -> None:
+        self._messages = messages
+        self.damaged = 0
 
-def _read_all(reader: LogReader | LogSet, shutdown: ShutdownFlag
-              ) -> tuple[list[LoggedMessage], int]:
-    def until_shutdown() -> Iterator[LoggedMessage]:
-        for m in reader.messages():
-            if shutdown.requested:
-                raise _ShutdownRequestedError
+    def __iter__(self) -> Iterator[LoggedMessage]:
+        for m in self._messages:
+            if m.raw:
+                try:
+                    topic, data = m.received()
+                except LogError:
+                    self.damaged += 1
+                    continue
+                m = dataclasses.replace(m, topic=topic, data=data, raw=False)
             yield m
 
-    return received_messages(until_shutdown())
+
+def received_messages(messages: Iterable[LoggedMessage]) -> tuple[list[LoggedMessage], int]:
+    """``ReceivedMessages`` as a list, and how many raw ones had a damaged envelope."""
+    received = ReceivedMessages(messages)
+    return list(received), received.damaged
 
 
-def _settle_key_for(plan: ReplayPlan) -> str:
+def _open(log_path: Path | Sequence[Path]) -> LogReader | LogSet:
+    return LogReader(log_path) if isinstance(log_path, Path) else LogSet(log_path)
+
+
+@dataclass(frozen=True)
+class _Foretold:
+    """What the files' summaries say of a replay before it starts.
+
+    ``total``: every message of the files (what a pass reads). ``chosen``: those on the
+    channels it takes, raw channels whole (``exact`` when that is what goes out: no raw
+    channel taken, no start offset). ``span_ns``: from the first to the last of them, the
+    start offset taken off (``exact_span`` when every channel is taken, else bounded by
+    the chunks holding them). ``fleets``: the target fleets of the channels taken (raw
+    ones aside). ``skipped``: channels let through but no key to publish on."""
+
+    total: int
+    chosen: int
+    exact: bool
+    span_ns: int
+    exact_span: bool
+    fleets: list[str]
+    skipped: dict[str, tuple[str, int]]
+
+
+def _foretold(reader: LogReader | LogSet, selection: ReplaySelection) -> _Foretold | None:
+    """``_Foretold`` from the summaries, or None when a file has no summary with its
+    statistics (cut short)."""
+    readers = reader.readers if isinstance(reader, LogSet) else [reader]
+    total = chosen = 0
+    every_channel = True
+    raw_taken = False
+    start, end = None, None
+    fleets: set[str] = set()
+    listed: list[tuple[str, int]] = []
+    for r in readers:
+        summary = r.summary()
+        if summary is None or summary.statistics is None:
+            return None
+        stats = summary.statistics
+        total += stats.message_count
+        taken: set[int] = set()
+        for c in summary.channels.values():
+            n = stats.channel_message_counts.get(c.id, 0)
+            if is_raw_channel(c.metadata):
+                raw_taken = raw_taken or n > 0
+                taken.add(c.id)
+            elif selection.problem(c.topic) is None:
+                taken.add(c.id)
+                if (info := parse_key(selection.key_for(c.topic))) is not None:
+                    fleets.add(info.fleet)
+            else:
+                every_channel = every_channel and n == 0
+                listed.append((c.topic, n))
+                continue
+            chosen += n
+        spans = [(ci.message_start_time, ci.message_end_time) for ci in summary.chunk_indexes
+                 if taken & ci.message_index_offsets.keys()]
+        if not spans and taken and stats.message_count:  # no index of what is where
+            spans = [(stats.message_start_time, stats.message_end_time)]
+        for lo, hi in spans:
+            start = lo if start is None else min(start, lo)
+            end = hi if end is None else max(end, hi)
+    span_ns = 0 if start is None or end is None else max(
+        0, end - start - selection.start_offset_ns)
+    return _Foretold(total=total, chosen=chosen,
+                     exact=not raw_taken and selection.start_offset_ns == 0,
+                     span_ns=span_ns, exact_span=every_channel and not raw_taken,
+                     fleets=sorted(fleets), skipped=selection.unpublishable(listed))
+
+
+class _Pass:
+    """One pass over the recording: its messages read in turn (counted, ended by a
+    shutdown request), raw ones unwrapped, chosen as ``selection`` says (``stream``)."""
+
+    def __init__(self, log_path: Path | Sequence[Path], selection: ReplaySelection,
+                 shutdown: ShutdownFlag) -> None:
+        self.reader = _open(log_path)
+        self.read = 0
+        self.on_read: Callable[[int], None] | None = None
+        self._shutdown = shutdown
+        self.received = ReceivedMessages(self._read())
+        self.stream = ReplayStream(self.received, selection)
+
+    def _read(self) -> Iterator[LoggedMessage]:
+        for m in self.reader.messages():
+            if self._shutdown.requested:
+                raise _ShutdownRequestedError
+            self.read += 1
+            if self.on_read is not None and (self.read == 1
+                                             or self.read % _PROGRESS_EVERY == 0):
+                self.on_read(self.read)
+            yield m
+
+
+def _settle_key_for(key: str) -> str:
     """The key to settle on before closing: the target fleet's, else the first message's
     own (any key makes the round trip when the router has no access control)."""
-    first = plan.key_for(plan.messages[0].topic)
-    info = parse_key(first)
-    return settle_key(info.fleet) if info is not None else first
+    info = parse_key(key)
+    return settle_key(info.fleet) if info is not None else key
+
+
+def _progress(bar: Progress, foretold: _Foretold | None) -> Callable[[int], None]:
+    """Shows the messages read: against the files' total when their summaries tell it,
+    else as a count alone."""
+    if foretold is None:
+        return lambda n: bar.update(n, None)
+    total = foretold.total
+    return lambda n: bar.update(n, max(n, total))
+
+
+def _header(foretold: _Foretold | None, rate: float, where: str, connect: str,
+            path: str) -> str:
+    if foretold is None:
+        pace = "as fast as possible" if rate == 0 else f"at {rate:g}x"
+        return (f"replaying the messages of {path} as they are read, {pace}{where} via "
+                f"{connect} (no summary: how many and over how long is known at the end)")
+    span_s = foretold.span_ns / 1e9
+    pace = "as fast as possible" if rate == 0 else f"at {rate:g}x ({span_s / rate:.2f} s)"
+    return (f"replaying {'' if foretold.exact else 'up to '}{foretold.chosen:,} messages "
+            f"spanning {'' if foretold.exact_span else 'at most '}{span_s:.2f} s {pace}"
+            f"{where} via {connect}")
+
+
+def _end_of_first_pass(first: _Pass, foretold: _Foretold | None, path: str) -> None:
+    """What only a full read tells, said once the first pass has read everything."""
+    first.reader.check_not_refused()
+    if first.received.damaged:
+        print(f"warning: skipped {first.received.damaged:,} raw messages whose envelope is "
+              "damaged (no topic to put them on)", file=sys.stderr)
+    if first.reader.truncated:
+        print(f"warning: {path} was cut short ({first.reader.problem}); replayed its "
+              f"{first.read:,} complete messages", file=sys.stderr)
+    # Skipped topics the summary named were warned of before the replay; these are those
+    # only the messages named (raw ones', or every topic of a file without a summary).
+    selection = first.stream.selection
+    told = foretold.skipped if foretold is not None else {}
+    for line in skip_warnings({t: s for t, s in selection.skipped.items() if t not in told},
+                              selection.skipped_elsewhere):
+        print(line, file=sys.stderr)
+    if first.stream.out_of_order:
+        print(f"warning: {first.stream.out_of_order:,} messages came more than the reorder "
+              "window after later ones and went out as they came", file=sys.stderr)
 
 
 def run_replay(
@@ -123,62 +293,79 @@ def run_replay(
     if serve_only:
         raise ReplayError("--serve-only: it goes with --foxglove (without it there is "
                           "nothing but zenoh to replay to)")
+    selection = ReplaySelection(rate=rate, topics=topics, start_offset_s=start_offset_s,
+                                fleet=fleet)
     shutdown = ShutdownFlag()
-    reader = LogReader(log_path) if isinstance(log_path, Path) else LogSet(log_path)
+    first = _Pass(log_path, selection, shutdown)
+    path = (f"{log_path}" if isinstance(log_path, Path) else "a recording")
+    foretold = _foretold(first.reader, selection)
+    if foretold is None:
+        print(f"warning: {first.reader.path} has no summary (cut short?): replaying its "
+              "complete messages as they are read, without a total", file=sys.stderr)
+    else:
+        for line in skip_warnings(foretold.skipped):
+            print(line, file=sys.stderr)
     try:
-        messages, damaged = _read_all(reader, shutdown)
+        head = first.stream.peek()  # read before connecting: a file may have nothing to send
     except _ShutdownRequestedError:
-        print(f"formation replay: interrupted while reading {reader.path}", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    reader.check_not_refused()
-    if damaged:
-        print(f"warning: skipped {damaged:,} raw messages whose envelope is damaged (no "
-              "topic to put them on)", file=sys.stderr)
-    if reader.truncated:
-        cut = (f"{log_path} was cut short ({reader.problem})" if isinstance(log_path, Path)
-               else f"a recording was cut short ({reader.problem})")
-        print(f"warning: {cut}; replaying its {len(messages)} complete messages",
+        print(f"formation replay: interrupted while reading {first.reader.path}",
               file=sys.stderr)
-    plan = ReplayPlan.build(messages, rate=rate, topics=topics, start_offset_s=start_offset_s,
-                            fleet=fleet)
-    for line in plan.warnings():
-        print(line, file=sys.stderr)
-    if not plan.messages:
-        print(f"{reader.path}: no message matches; nothing to replay", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if head is None:
+        _end_of_first_pass(first, foretold, path)
+        print(f"{first.reader.path}: no message matches; nothing to replay", file=sys.stderr)
         return 1
-    span_s = (plan.messages[-1].log_time_ns - plan.messages[0].log_time_ns) / 1e9
-    pace = "as fast as possible" if rate == 0 else f"at {rate:g}x ({span_s / rate:.2f} s)"
+    first_key = selection.key_for(head.topic)
     where = f" onto fleet {fleet!r}" if fleet else ""
-    all_late: list[int] = []
+    total_late = Lateness()
     rounds = 0
     config = client_config(connect, extra_config=zenoh_config)
     # The publishers are undeclared before the session settles and closes.
-    with (open_session(config, shutdown, settle_on=_settle_key_for(plan)) as session,
+    with (open_session(config, shutdown, settle_on=_settle_key_for(first_key)) as session,
           ExitStack() as declarations):
-        if not into_live and (why := live_refusal(session, target_fleets(plan))):
-            print(f"formation replay: refused: {why}", file=sys.stderr)
+        running: set[str] | None = None
+        if not into_live:
+            running = set(running_fleets(session))
+            ahead = set(foretold.fleets if foretold is not None else [])
+            if (info := parse_key(first_key)) is not None:
+                ahead.add(info.fleet)
+            if (live := sorted(ahead & running)) and (why := live_refusal(session, live)):
+                print(f"formation replay: refused: {why}", file=sys.stderr)
+                return EXIT_REFUSED
+        print(_header(foretold, rate, where, connect, str(first.reader.path)), flush=True)
+        send = _Sender(session, declarations, shutdown, running)
+        this: _Pass = first
+        try:
+            while True:
+                with Progress(f"replay{f' #{rounds + 1}' if loop else ''}", unit=" msgs",
+                              delay_s=0.5, interval_s=2.0) as bar:
+                    this.on_read = show = _progress(bar, foretold)
+                    try:
+                        late = replay(this.stream, send, clock_ns=time.monotonic_ns,
+                                      sleep_s=shutdown.wait)
+                    except _ShutdownRequestedError:
+                        late = Lateness()  # a pass cut short: its lateness is not reported
+                    if not shutdown.requested:
+                        show(this.read)
+                total_late.merge(late)
+                rounds += 1
+                if this is first and not shutdown.requested:
+                    _end_of_first_pass(first, foretold, path)
+                if not loop or shutdown.requested:
+                    break
+                this = _Pass(log_path, selection, shutdown)
+        except _LiveFleetError as exc:
+            why = live_refusal(session, [exc.fleet]) or (
+                f"fleet {exc.fleet!r} was running on this router when the replay began")
+            print(f"formation replay: refused after {send.sent:,} messages: {why}",
+                  file=sys.stderr)
             return EXIT_REFUSED
-        print(f"replaying {len(plan.messages):,} messages spanning {span_s:.2f} s {pace}"
-              f"{where} via {connect}")
-        send = _Sender(session, declarations, shutdown)
-        while True:
-            with Progress(f"replay{f' #{rounds + 1}' if loop else ''}", unit=" msgs",
-                          delay_s=0.5, interval_s=2.0) as bar:
-                try:
-                    late = replay(plan, send, clock_ns=time.monotonic_ns,
-                                  sleep_s=shutdown.wait, progress=bar.update)
-                except _ShutdownRequestedError:
-                    late = []  # a pass cut short: its lateness is not reported
-            all_late += late
-            rounds += 1
-            if not loop or shutdown.requested:
-                break
     print(f"sent {send.sent:,} messages in {rounds} pass{'es' if rounds != 1 else ''}"
           f"{' (interrupted)' if shutdown.requested else ''}")
     if (skipped := send.skipped_line()) is not None:
         print(skipped, file=sys.stderr)
-    if rate > 0 and all_late:
-        ms = np.asarray(all_late, dtype=np.float64) / 1e6
-        print(f"lateness against the schedule: p50 {np.percentile(ms, 50):.3f} ms, "
-              f"p99 {np.percentile(ms, 99):.3f} ms, max {ms.max():.3f} ms")
+    if rate > 0 and total_late.count:
+        print(f"lateness against the schedule: p50 {total_late.percentile_ns(50) / 1e6:.3f} "
+              f"ms, p99 {total_late.percentile_ns(99) / 1e6:.3f} ms, max "
+              f"{total_late.max_ns / 1e6:.3f} ms")
     return EXIT_INTERRUPTED if shutdown.requested else 0
