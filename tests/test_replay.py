@@ -273,7 +273,7 @@ def test_replay_of_a_file_cut_short_sends_its_complete_part_and_says_so(
     again = tmp_path / "from_cut.mcap"
     result = _record_replay(cut, again, "paper", len(complete), "--rate", "0")
     assert [(m.topic, m.data) for m in complete] == [(t, d) for t, d, _ in _messages(again)]
-    assert "has no summary (cut short?)" in result.stderr
+    assert "a file without a summary (cut short?)" in result.stderr
     assert f"was cut short ({reader.problem}); replayed its " in result.stderr
 
 

@@ -18,9 +18,10 @@ from mcap.writer import Writer
 
 from bus.keys import concrete_key_problem, state_key
 from bus.recording import LogReader
-from bus.recording.replay import MAX_SKIP_WARNINGS, ReplayPlan
+from bus.recording.replay import MAX_SKIP_WARNINGS, ReplayPlan, ReplaySelection, ReplayStream
 from bus.session import client_config
 from fleet_helpers import free_endpoint
+from supervisor.offline.replay_cmd import _foretold
 
 HOSTILE = ["formation/*/robot/*/command", "formation/**", "formation/a/robot/$*/command",
            "formation/a/robot/r$*/command", "a//b", "formation/a/robot/r1/", "/formation/a"]
@@ -95,6 +96,25 @@ def test_thousands_of_bad_topics_make_a_bounded_number_of_warning_lines(
     assert warnings[-1] == (f"warning: skipped {2000 - MAX_SKIP_WARNINGS} messages on "
                             f"{2000 - MAX_SKIP_WARNINGS} more topics that are no key to "
                             "publish on")
+
+
+def test_the_summary_foretells_the_skips_and_the_target_fleet_that_the_stream_finds(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "crafted.mcap"
+    _craft(path, [*HOSTILE, UNKNOWN, *GOOD])
+    told = _foretold(LogReader(path), ReplaySelection(rate=0.0, fleet="b"))
+    selection = ReplaySelection(rate=0.0, fleet="b")
+    sent = list(ReplayStream(LogReader(path).messages(), selection))
+    assert told is not None
+    assert told.skipped == selection.skipped and list(told.skipped) == [*HOSTILE, UNKNOWN]
+    assert told.chosen == len(sent) == 6 and told.exact and told.exact_span is False
+    assert told.total == 2 * (len(HOSTILE) + 1 + len(GOOD))
+    assert told.fleets == ["b"]  # elsewhere/key is no fleet's
+    # One chunk holds all 22 messages, 1 ms apart: the span told is the chunk's, at most
+    # (the six sent span 5 ms).
+    assert told.span_ns == 21 * 1_000_000
+    assert sent[-1].log_time_ns - sent[0].log_time_ns == 5 * 1_000_000
 
 
 @pytest.mark.fleet

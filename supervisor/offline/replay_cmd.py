@@ -68,7 +68,7 @@ __all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS"
            "target_fleets"]
 
 _PROGRESS_EVERY = 200
-"""Messages read between two progress updates (the first comes with the first read)."""
+"""Messages read between two progress updates."""
 
 
 class _ShutdownRequestedError(Exception):
@@ -217,8 +217,7 @@ class _Pass:
             if self._shutdown.requested:
                 raise _ShutdownRequestedError
             self.read += 1
-            if self.on_read is not None and (self.read == 1
-                                             or self.read % _PROGRESS_EVERY == 0):
+            if self.on_read is not None and self.read % _PROGRESS_EVERY == 0:
                 self.on_read(self.read)
             yield m
 
@@ -300,8 +299,9 @@ def run_replay(
     path = (f"{log_path}" if isinstance(log_path, Path) else "a recording")
     foretold = _foretold(first.reader, selection)
     if foretold is None:
-        print(f"warning: {first.reader.path} has no summary (cut short?): replaying its "
-              "complete messages as they are read, without a total", file=sys.stderr)
+        print(f"warning: {first.reader.path}: a file without a summary (cut short?): "
+              "replaying its complete messages as they are read, without a total",
+              file=sys.stderr)
     else:
         for line in skip_warnings(foretold.skipped):
             print(line, file=sys.stderr)
@@ -340,6 +340,7 @@ def run_replay(
                 with Progress(f"replay{f' #{rounds + 1}' if loop else ''}", unit=" msgs",
                               delay_s=0.5, interval_s=2.0) as bar:
                     this.on_read = show = _progress(bar, foretold)
+                    show(this.read)  # the first pass has read ahead already
                     try:
                         late = replay(this.stream, send, clock_ns=time.monotonic_ns,
                                       sleep_s=shutdown.wait)
