@@ -9,7 +9,8 @@ handshake, and one with a password but another's id matches no subject. Only the
 supervisor may publish formation commands, the clock and the scenario, and answer
 queries; a robot may publish only its own state (and ask for the start and its own resume
 information); the recorder may only subscribe, the launcher too, besides asking for the
-fleet's status; an operator may only ask the supervisor. The live view for Foxglove has
+fleet's status; an operator may only ask the supervisor. Each process may declare only
+its own liveliness token. The live view for Foxglove has
 an identity of its own that may only subscribe, like the recorder: to operate from
 Foxglove it needs the operator's. Everything else is denied.
 
@@ -82,8 +83,10 @@ ADMIN_ROUTERS = "@/*/router"
 """Every reachable router's admin-space entry: what a host's launcher asks to count the
 routers it reaches (``bus.session.router_config`` opens the admin space to reading)."""
 
-_MEMBER_MESSAGES = ["declare_subscriber", "liveliness_token", "declare_liveliness_subscriber",
-                    "liveliness_query"]
+_MEMBER_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+"""What every member of the fleet may do on its keys. A liveliness token is not among them:
+each process may declare only its own (``alive_key``), so that no member can keep a dead
+robot alive in the supervisor's eyes, or pose as the supervisor by its token."""
 _DELIVERED = ["put", "delete", "query", "reply", "liveliness_token", "declare_subscriber",
               "declare_queryable", "declare_liveliness_subscriber", "liveliness_query"]
 
@@ -200,6 +203,10 @@ def access_control(fleet: str, ids: FleetIdentities,
         _rule("operator-asks", ["ingress"], ["query"],
               [f"{base}/supervisor/request", f"{base}/supervisor/status"]),
         _rule("launcher-asks", ["ingress"], ["query"], [f"{base}/supervisor/status"]),
+        _rule("supervisor-token", ["ingress"], ["liveliness_token"],
+              [alive_key(fleet, "supervisor", "supervisor")]),
+        _rule("recorder-token", ["ingress"], ["liveliness_token"],
+              [alive_key(fleet, "recorder", "recorder")]),  # per_host.RECORDER_NAME
     ]
     if ids.launchers:
         # How a host's launcher counts the routers it reaches (launcher._Watch).
@@ -223,13 +230,14 @@ def access_control(fleet: str, ids: FleetIdentities,
     if ids.view:
         subjects.append(_subject("view", ids.view))
     policies = [
-        {"rules": ["member", "deliver", "supervisor-says", "supervisor-answers"],
-         "subjects": ["supervisor"]},
-        {"rules": ["member", "deliver"],
-         "subjects": ["recorder", *(["view"] if ids.view else [])]},
+        {"rules": ["member", "deliver", "supervisor-says", "supervisor-answers",
+                   "supervisor-token"], "subjects": ["supervisor"]},
+        {"rules": ["member", "deliver", "recorder-token"], "subjects": ["recorder"]},
         {"rules": ["member", "deliver", "launcher-asks"], "subjects": ["launcher"]},
         {"rules": ["deliver", "operator-asks"], "subjects": ["operator"]},
     ]
+    if ids.view:
+        policies.append({"rules": ["member", "deliver"], "subjects": ["view"]})
     for host, zid in ids.launchers.items():
         subjects.append(_subject(f"launcher-{host}", zid))
         policies.append({"rules": host_launcher_rules, "subjects": [f"launcher-{host}"]})
@@ -254,9 +262,11 @@ def access_control(fleet: str, ids: FleetIdentities,
                            [f"{base}/robot/{robot_id}/state"]))
         rules.append(_rule(f"robot-{robot_id}-asks", ["ingress"], ["query"],
                            [f"{base}/clock/start", f"{base}/supervisor/resume/{robot_id}"]))
+        rules.append(_rule(f"robot-{robot_id}-token", ["ingress"], ["liveliness_token"],
+                           [alive_key(fleet, "robot", robot_id)]))
         subjects.append(_subject(f"robot-{robot_id}", zid))
         policies.append({"rules": ["member", "deliver", f"robot-{robot_id}-says",
-                                   f"robot-{robot_id}-asks"],
+                                   f"robot-{robot_id}-asks", f"robot-{robot_id}-token"],
                          "subjects": [f"robot-{robot_id}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}

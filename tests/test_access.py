@@ -25,6 +25,8 @@ from bus.access import (
     write_secure_configs,
 )
 from bus.keys import (
+    alive_key,
+    alive_pattern,
     command_key,
     scenario_key,
     settle_key,
@@ -264,3 +266,47 @@ def test_only_the_supervisor_may_command_run_the_clock_or_publish_the_scenario(
             assert arrived.wait(10.0), "the supervisor's command never arrived"
         sub.undeclare()
     assert received == [(state_key(FLEET, "r1"), own_state), (command_key(FLEET, "r1"), COMMAND)]
+
+
+@pytest.mark.untimed
+@pytest.mark.fleet
+def test_each_process_may_declare_only_its_own_liveliness_token(
+    secure_router: tuple[str, FleetIdentities, dict[str, Path]],
+) -> None:
+    """A robot with its genuine credentials declares the supervisor's, the recorder's and
+    another robot's tokens before its own: only its own arrives (a member that could keep
+    a dead robot's token up, or hold the supervisor's, would be believed); the supervisor
+    and the recorder declare theirs."""
+    endpoint, _ids, written = secure_router
+    seen: list[str] = []
+    changed = threading.Condition()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        with changed:
+            if sample.kind == zenoh.SampleKind.PUT:
+                seen.append(str(sample.key_expr))
+            changed.notify_all()
+
+    def wait_for(key: str) -> None:
+        with changed:
+            assert changed.wait_for(lambda: key in seen, timeout=10.0), (key, seen)
+
+    own, foreign = alive_key(FLEET, "robot", "r1"), [
+        alive_key(FLEET, "supervisor", "supervisor"), alive_key(FLEET, "recorder", "recorder"),
+        alive_key(FLEET, "robot", "r2")]
+    with zenoh.open(credentialed_client(endpoint, written["launcher"])) as launcher:
+        sub = launcher.liveliness().declare_subscriber(alive_pattern(FLEET), on_token)
+        with zenoh.open(credentialed_client(endpoint, written["robot-r1"])) as robot:
+            tokens = [robot.liveliness().declare_token(key) for key in [*foreign, own]]
+            # Declared on one link in that order: the others would have come before it.
+            wait_for(own)
+            for token in tokens:
+                token.undeclare()
+        assert seen == [own]
+        for name in ("supervisor", "recorder"):
+            with zenoh.open(credentialed_client(endpoint, written[name])) as process:
+                token = process.liveliness().declare_token(alive_key(FLEET, name, name))
+                wait_for(alive_key(FLEET, name, name))
+                token.undeclare()
+        sub.undeclare()
+    assert seen == [own, *foreign[:2]]

@@ -36,6 +36,7 @@ def _command(start_s: float, duration_s: float, l_m: float, robot_id: str = "fol
                             leader=leader).model_dump_json().encode()
 
 
+@pytest.mark.untimed
 def test_a_direct_command_beyond_the_limits_is_refused_and_counted_and_one_within_taken(
     tmp_path: Path, write_scenario: Callable[[str, str], Path]
 ) -> None:

@@ -103,6 +103,7 @@ def fleet(tmp_path: Path, write_scenario: Callable[[str, str], Path]
             os.kill(int(line.split(":", 1)[0]), signal.SIGKILL)
 
 
+@pytest.mark.untimed
 def test_a_killed_follower_stops_the_run_with_its_name_and_the_recording_is_finished(
     fleet: Callable[..., Fleet],
 ) -> None:
@@ -165,6 +166,7 @@ def test_a_killed_fleet_leader_with_restart_sends_followers_to_holding_and_back(
     assert "holding" in f1.modes and f1.modes[-1] == "tracking"
 
 
+@pytest.mark.untimed
 def test_a_killed_supervisor_stops_the_run_cleanly_and_the_recording_is_finished(
     fleet: Callable[..., Fleet],
 ) -> None:
@@ -199,6 +201,7 @@ def test_a_killed_recorder_loses_at_most_its_flush_interval(
     _complete(repaired)
 
 
+@pytest.mark.untimed
 def test_a_killed_router_stops_the_run_and_the_recorder_still_finishes_its_file(
     fleet: Callable[..., Fleet],
 ) -> None:
@@ -211,6 +214,7 @@ def test_a_killed_router_stops_the_run_and_the_recorder_still_finishes_its_file(
     assert load_series(f.record).robots["leader"].seq.max() >= last.seq
 
 
+@pytest.mark.untimed
 def test_a_router_that_cannot_start_ends_the_run_at_once_with_its_own_error(
     tmp_path: Path,
 ) -> None:

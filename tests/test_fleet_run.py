@@ -162,6 +162,7 @@ def test_ten_robots_run_end_to_end_and_leave_no_process(
     assert all(len(s.seq) == 151 for s in log.robots.values())
 
 
+@pytest.mark.untimed
 def test_sigint_to_the_launcher_mid_run_finishes_the_recording_and_leaves_no_process(
     tmp_path: Path, write_scenario: Callable[[str, str], Path]
 ) -> None:

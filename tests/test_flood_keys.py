@@ -70,6 +70,7 @@ def _wait_recorded(path: Path, topic: str, seq: int) -> None:
         pause.wait(0.2)
 
 
+@pytest.mark.untimed
 def test_a_flood_of_distinct_keys_cannot_exhaust_the_recorders_channels(
     router: str, tmp_path: Path,
 ) -> None:

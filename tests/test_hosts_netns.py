@@ -102,6 +102,7 @@ def _wait_all(procs: Processes, timeout_s: float) -> dict[str, int]:
             for h in HOSTS}
 
 
+@pytest.mark.untimed
 def test_a_lockstep_run_across_three_namespaces_equals_the_sampled_simulation(
     network: Network, tmp_path: Path,
 ) -> None:

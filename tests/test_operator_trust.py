@@ -211,6 +211,7 @@ def _admin_space_seen_by_a_stranger(endpoint: str) -> list[str]:
         return []
 
 
+@pytest.mark.untimed
 def test_under_secure_the_configured_supervisor_answers_and_a_stranger_cannot_read_the_admin_space(
     tmp_path: Path,
 ) -> None:

@@ -248,6 +248,7 @@ def test_a_replay_at_rate_4_recorded_again_holds_the_same_messages_in_a_quarter_
     assert replay_span == pytest.approx(span / 4, rel=0.10)
 
 
+@pytest.mark.untimed
 def test_a_filtered_replay_onto_another_fleet_holds_only_those_topics_under_the_new_name(
     recorded_run: Path, tmp_path: Path
 ) -> None:
@@ -261,6 +262,7 @@ def test_a_filtered_replay_onto_another_fleet_holds_only_those_topics_under_the_
     assert [d for _, d, _ in replayed] == original
 
 
+@pytest.mark.untimed
 def test_replay_of_a_file_cut_short_sends_its_complete_part_and_says_so(
     recorded_run: Path, tmp_path: Path, write_scenario: Callable[[str], Path]
 ) -> None:
