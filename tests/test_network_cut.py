@@ -134,6 +134,19 @@ class _StatusQuery:
         return {r.robot_id: r.alive for r in status.robots}
 
 
+STATUS_WITHIN_S = 10.0
+"""The supervisor counts a robot gone 0.2 s after the router drops its token, and a
+status query takes most of a second: 10 s is for a loaded 2-core machine."""
+
+
+def _status_comes_to(network: Network, expected: dict[str, bool]) -> None:
+    """Ask for the status until it counts the robots alive as ``expected`` (the probe may
+    see a token go before the supervisor has counted it gone), within ``STATUS_WITHIN_S``."""
+    deadline = time.monotonic() + STATUS_WITHIN_S
+    while (alive := _StatusQuery(network).alive()) != expected:
+        assert time.monotonic() < deadline, f"status still says {alive}, not {expected}"
+
+
 @dataclass(frozen=True)
 class _Cut:
     """What the probe saw around the cut: indices into ``Probe.events`` and wall times."""
@@ -229,7 +242,7 @@ def _cut_and_recover(network: Network, procs: Processes, probe: Probe, how: CutH
         i_gone, gone = probe.wait_for(_alive_event("leader", False),
                                       "leader's token gone", LEASE_S + 5.0, after=cut.held)
         assert leader.poll() is None, procs.logs()
-        assert _StatusQuery(network).alive() == {"leader": False, "f1": True, "f2": True}
+        _status_comes_to(network, {"leader": False, "f1": True, "f2": True})
     restore_ns = time.time_ns()
     network.restore("a", how)
 

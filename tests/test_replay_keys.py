@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
@@ -22,6 +23,7 @@ from bus.recording.replay import MAX_SKIP_WARNINGS, ReplayPlan, ReplaySelection,
 from bus.session import client_config
 from fleet_helpers import free_endpoint
 from supervisor.offline.replay_cmd import _foretold
+from supervisor.offline.republish import MAX_REFUSED_KEYS, Sender
 
 HOSTILE = ["formation/*/robot/*/command", "formation/**", "formation/a/robot/$*/command",
            "formation/a/robot/r$*/command", "a//b", "formation/a/robot/r1/", "/formation/a"]
@@ -115,6 +117,39 @@ def test_the_summary_foretells_the_skips_and_the_target_fleet_that_the_stream_fi
     # (the six sent span 5 ms).
     assert told.span_ns == 21 * 1_000_000
     assert sent[-1].log_time_ns - sent[0].log_time_ns == 5 * 1_000_000
+
+
+class _RefusingSession:
+    """Stands in for a zenoh session that refuses every key, as it refuses ``a//b``."""
+
+    def __init__(self) -> None:
+        self.asked = 0
+
+    def declare_publisher(self, key: str, **_: object) -> None:
+        self.asked += 1
+        raise zenoh.ZError(f"refused {key!r}")
+
+    def put(self, key: str, data: bytes, **_: object) -> None:
+        self.asked += 1
+        raise zenoh.ZError(f"refused {key!r}")
+
+
+def test_the_keys_zenoh_refuses_are_remembered_up_to_a_bound_and_all_counted() -> None:
+    """Millions of raw messages on distinct bad keys would be gigabytes of keys: the first
+    ``MAX_REFUSED_KEYS`` are remembered (not asked again), the rest asked each time."""
+    session = _RefusingSession()
+    with ExitStack() as stack:
+        send = Sender(session, stack)  # type: ignore[arg-type]
+        for i in range(MAX_REFUSED_KEYS + 10):
+            send(f"bad//{i}", b"x")
+        asked = session.asked
+        send("bad//0", b"x")  # remembered: zenoh is not asked again
+        assert session.asked == asked
+        send(f"bad//{MAX_REFUSED_KEYS + 5}", b"x")  # past the bound: asked again
+        assert session.asked == asked + 1
+    assert send.sent == 0 and send.refused == MAX_REFUSED_KEYS + 12
+    assert send.skipped_line() == (f"warning: skipped {MAX_REFUSED_KEYS + 12:,} on over "
+                                   f"{MAX_REFUSED_KEYS:,} keys zenoh refuses")
 
 
 @pytest.mark.untimed

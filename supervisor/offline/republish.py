@@ -19,8 +19,8 @@ from bus.keys import parse_key
 from bus.presence import running_fleets
 from bus.recording.replay import ReplayPlan
 
-__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS", "Sender",
-           "live_refusal", "target_fleets"]
+__all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS",
+           "MAX_REFUSED_KEYS", "Sender", "live_refusal", "target_fleets"]
 
 EXIT_INTERRUPTED = 130
 """SIGINT/SIGTERM ended the replay (128 + SIGINT)."""
@@ -30,6 +30,10 @@ MAX_PUBLISHERS = 256
 """Keys that get a declared publisher (a fleet's own keys fit many times over)."""
 MAX_KEY_BYTES = 1024
 """The longest key replayed: a key thousands of levels deep costs zenoh gigabytes."""
+MAX_REFUSED_KEYS = 4096
+"""Keys zenoh refused that are remembered (and skipped without asking zenoh again); past
+them each is tried and counted, so that a file of millions of raw messages on distinct
+bad keys costs no more memory than 4 MiB of keys."""
 
 
 class Sender:
@@ -43,6 +47,7 @@ class Sender:
         self._declarations = declarations
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._refused: set[str] = set()
+        self._refused_more = False
         self.sent = 0
         self.too_long = 0
         """Messages skipped because their key is longer than ``MAX_KEY_BYTES``."""
@@ -69,14 +74,18 @@ class Sender:
                 self._session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
             self.sent += 1
         except (zenoh.ZError, UnicodeEncodeError):
-            self._refused.add(key)
+            if len(self._refused) < MAX_REFUSED_KEYS:
+                self._refused.add(key)
+            else:
+                self._refused_more = True
             self.refused += 1
 
     def skipped_line(self) -> str | None:
         """The warning for what was skipped, or None."""
         parts = []
         if self.refused:
-            parts.append(f"{self.refused:,} on {len(self._refused):,} keys zenoh refuses")
+            over = "over " if self._refused_more else ""
+            parts.append(f"{self.refused:,} on {over}{len(self._refused):,} keys zenoh refuses")
         if self.too_long:
             parts.append(f"{self.too_long:,} on keys longer than {MAX_KEY_BYTES:,} bytes")
         return f"warning: skipped {' and '.join(parts)}" if parts else None
