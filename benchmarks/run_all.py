@@ -46,6 +46,7 @@ QUICK_ARGS: dict[str, list[str]] = {
     "bench_soak": ["--robots", "3", "--duration-s", "40", "--warmup-s", "10"],
     "bench_hosts": ["--duration-s", "3", "--rounds", "1"],
     "bench_wire": ["--paced", "1000", "--burst", "10000"],
+    "bench_replay": ["--messages", "100000", "--rounds", "1"],
 }
 """Small sizes per script for ``--quick``; a script not listed runs with its defaults."""
 
