@@ -25,6 +25,7 @@ from robots.scenario_toml import scenario_toml
 __all__ = [
     "LINE_LEADER",
     "FleetWatcher",
+    "StandInSample",
     "circle_chain",
     "credentialed_client",
     "fleet_toml",
@@ -249,3 +250,20 @@ def isolated_robot_node(robot_id: str, fleet: str) -> Iterator[RobotNode]:
         session.close()
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
+
+
+class _StandInPayload:
+    def __init__(self, data: bytes) -> None:
+        self._data = data
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+class StandInSample:
+    """What a zenoh callback reads of a sample, ``payload.to_bytes()`` and ``key_expr``,
+    for unit tests that feed a robot's callbacks without a session."""
+
+    def __init__(self, data: bytes, key: str) -> None:
+        self.payload = _StandInPayload(data)
+        self.key_expr = key

@@ -51,7 +51,7 @@ from bus.messages import (
 )
 from bus.recording import LoggedMessage, LogReader, LogWriter
 from bus.recording.replay import ReplayError, ReplayPlan, TopicFilter
-from fleet_helpers import isolated_robot_node
+from fleet_helpers import StandInSample, isolated_robot_node
 from robots.errors import LogError, ScenarioError
 from robots.node.robot import RobotNode
 from robots.rules import why_from_the_future
@@ -1018,20 +1018,6 @@ def test_load_series_counts_a_deeply_nested_state_as_invalid(fuzz_dir: Path) -> 
 # -- robots.node callbacks (robots.node.inbox) ---------------------------------------------
 
 
-class _Payload:
-    def __init__(self, data: bytes) -> None:
-        self._data = data
-
-    def to_bytes(self) -> bytes:
-        return self._data
-
-
-class _Sample:
-    """What a zenoh callback reads of a sample: ``payload.to_bytes()`` and ``key_expr``."""
-
-    def __init__(self, data: bytes, key: str) -> None:
-        self.payload = _Payload(data)
-        self.key_expr = key
 
 
 @pytest.fixture(scope="module")
@@ -1043,7 +1029,7 @@ def follower_node() -> Iterator[RobotNode]:
 def _fed(node: RobotNode, callback: Callable[[Any], None], data: bytes, key: str) -> int:
     """How many rejections feeding ``data`` to ``callback`` added."""
     before = node.inbox.rejected
-    callback(_Sample(data, key))
+    callback(StandInSample(data, key))
     return node.inbox.rejected - before
 
 

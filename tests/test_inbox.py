@@ -23,6 +23,7 @@ from bus.messages import (
     Twist2D,
     WheelSpeeds,
 )
+from fleet_helpers import StandInSample
 from robots.node.inbox import Inbox
 from robots.rules import FUTURE_TOLERANCE_NS
 
@@ -30,22 +31,10 @@ FLEET = "inbox"
 MIN_SEPARATION_M = 0.2
 
 
-class _Payload:
-    def __init__(self, data: bytes) -> None:
-        self._data = data
-
-    def to_bytes(self) -> bytes:
-        return self._data
-
-
-class _Sample:
-    def __init__(self, data: bytes, key: str) -> None:
-        self.payload = _Payload(data)
-        self.key_expr = key
 
 
 def _sample(message: Any, key: str) -> Any:
-    return _Sample(message.model_dump_json().encode(), key)
+    return StandInSample(message.model_dump_json().encode(), key)
 
 
 def _inbox(delay_ms: float = 0.0, loss: float = 0.0) -> Inbox:
@@ -239,7 +228,7 @@ def test_a_flood_of_garbage_on_the_leaders_key_does_not_push_out_its_valid_state
     _start(inbox, lockstep=False)
     _leader(inbox, _state(seq=3, sim_time_s=0.06))
     for garbage in (b"", b"not json", b"{}", b'{"seq": 9}') * 1000:
-        inbox.on_leader(cast(Any, _Sample(garbage, state_key(FLEET, "leader"))))
+        inbox.on_leader(cast(Any, StandInSample(garbage, state_key(FLEET, "leader"))))
     newest = inbox.newest("leader")
     assert newest is not None and newest.seq == 3
     assert inbox.rejected == 4000

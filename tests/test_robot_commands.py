@@ -12,7 +12,7 @@ import pytest
 
 from bus.keys import command_key
 from bus.messages import FormationCommand
-from fleet_helpers import isolated_robot_node
+from fleet_helpers import StandInSample, isolated_robot_node
 from robots.node.robot import COMMANDS_REMEMBERED, RobotNode
 
 pytestmark = [pytest.mark.fleet, pytest.mark.untimed]
@@ -20,20 +20,6 @@ pytestmark = [pytest.mark.fleet, pytest.mark.untimed]
 FLEET = "dedupe"
 
 
-class _Payload:
-    def __init__(self, data: bytes) -> None:
-        self._data = data
-
-    def to_bytes(self) -> bytes:
-        return self._data
-
-
-class _Sample:
-    """What ``Inbox.on_command`` reads of a zenoh sample."""
-
-    def __init__(self, data: bytes, key: str) -> None:
-        self.payload = _Payload(data)
-        self.key_expr = key
 
 
 @pytest.fixture
@@ -43,7 +29,7 @@ def node() -> Iterator[RobotNode]:
 
 
 def _put(node: RobotNode, cmd: FormationCommand) -> None:
-    node.inbox.on_command(_Sample(cmd.model_dump_json().encode(),  # type: ignore[arg-type]
+    node.inbox.on_command(StandInSample(cmd.model_dump_json().encode(),  # type: ignore[arg-type]
                                   command_key(FLEET, "follower")))
     node.apply_commands(0.0)
 
