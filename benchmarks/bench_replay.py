@@ -26,6 +26,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from statistics import median
 
 import zenoh
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -109,11 +110,6 @@ def _replay(path: Path, endpoint: str) -> _Round:
     return _Round(first_s, total_s, usage.ru_maxrss / 1024.0, received)
 
 
-def _median(values: list[float]) -> float:
-    ordered = sorted(values)
-    return ordered[len(ordered) // 2]
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--messages", type=int, default=400_000)
@@ -145,9 +141,9 @@ def main() -> int:
         finally:
             kill_group(router.pid, signal.SIGTERM)
             router.wait(timeout=30)
-    med = {name: {"first": _median([r.first_s for r in rs]),
-                  "total": _median([r.total_s for r in rs]),
-                  "peak": _median([r.peak_mb for r in rs])} for name, rs in rounds.items()}
+    med = {name: {"first": median([r.first_s for r in rs]),
+                  "total": median([r.total_s for r in rs]),
+                  "peak": median([r.peak_mb for r in rs])} for name, rs in rounds.items()}
     print(f"\nmedians of {args.rounds} rounds, {sizes['long']:,} states against "
           f"{sizes['short']:,} (the baseline):")
     for what, unit, scale in (("first", "ms", 1000.0), ("total", "s", 1.0),

@@ -24,7 +24,7 @@ from robots.simulation import simulate
 from supervisor.cli import EXIT_BAD_INPUT, main
 from supervisor.offline.info_cmd import log_set_info
 from supervisor.offline.merge_cmd import merge_logs
-from supervisor.offline.replay_cmd import received_messages
+from supervisor.offline.replay_cmd import ReceivedMessages
 from supervisor.offline.simulation_log import write_trace
 
 FLEET = "f"
@@ -316,7 +316,8 @@ def test_a_set_refuses_the_same_file_twice_and_names_a_missing_one(
 def test_a_replay_of_a_set_goes_out_in_log_time_order_across_its_files(
     two_hosts: tuple[Path, Path], capsys: pytest.CaptureFixture[str],
 ) -> None:
-    messages, damaged = received_messages(LogSet(list(two_hosts)).messages())
+    received = ReceivedMessages(LogSet(list(two_hosts)).messages())
+    messages, damaged = list(received), received.damaged
     plan = ReplayPlan.build(messages, rate=0.0)
     assert damaged == 0
     assert [(m.topic, m.log_time_ns) for m in plan.messages] == [

@@ -23,7 +23,7 @@ from supervisor.offline.export_cmd import run_export
 from supervisor.offline.info_cmd import log_info, run_info
 from supervisor.offline.log_series import load_series
 from supervisor.offline.repair_cmd import repair_log
-from supervisor.offline.replay_cmd import received_messages
+from supervisor.offline.replay_cmd import ReceivedMessages
 
 FLEET = "raw"
 T0_NS = 1_700_000_000 * 10**9
@@ -138,7 +138,8 @@ def test_analyze_counts_the_raw_messages_it_skips(tmp_path: Path) -> None:
 def test_replay_puts_each_raw_message_back_on_the_topic_it_came_on(tmp_path: Path) -> None:
     path = tmp_path / "raw.mcap"
     _raw_log(path, 5)
-    messages, damaged = received_messages(LogReader(path).messages())
+    received = ReceivedMessages(LogReader(path).messages())
+    messages, damaged = list(received), received.damaged
     assert damaged == 0
     assert [(m.topic, m.data) for m in messages if m.schema_name == ""] == [
         (f"formation/{FLEET}/stranger/{i}", b"junk %d" % i) for i in range(5)]
@@ -150,7 +151,8 @@ def test_replay_skips_and_counts_a_raw_message_whose_envelope_is_damaged() -> No
     good = LoggedMessage(RAW_TOPIC, "", 1, 1, 1, 0, envelope, raw=True)
     bad = LoggedMessage(RAW_TOPIC, "", 1, 2, 2, 0, b"\xff\xff\xff\xff" + envelope[4:],
                         raw=True)
-    messages, damaged = received_messages([good, bad])
+    received = ReceivedMessages([good, bad])
+    messages, damaged = list(received), received.damaged
     assert damaged == 1
     assert [(m.topic, m.data) for m in messages] == [("formation/raw/x", b"fine")]
 

@@ -211,23 +211,21 @@ class ReplayStream:
         self.rate = selection.rate
         self.out_of_order = 0
         self._chosen = self._from_start()
-        self._head: list[LoggedMessage] = []
+        self._head: LoggedMessage | None = None
 
     def key_for(self, topic: str) -> str:
         return self.selection.key_for(topic)
 
     def peek(self) -> LoggedMessage | None:
         """The first message, read now and still yielded first; None if there is none."""
-        if not self._head:
-            m = next(self._chosen, None)
-            if m is None:
-                return None
-            self._head.append(m)
-        return self._head[0]
+        if self._head is None:
+            self._head = next(self._chosen, None)
+        return self._head
 
     def __iter__(self) -> Iterator[LoggedMessage]:
-        while self._head:
-            yield self._head.pop()
+        if self._head is not None:
+            head, self._head = self._head, None
+            yield head
         yield from self._chosen
 
     def _from_start(self) -> Iterator[LoggedMessage]:

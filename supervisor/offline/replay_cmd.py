@@ -60,12 +60,10 @@ from supervisor.offline.republish import (
     MAX_PUBLISHERS,
     Sender,
     live_refusal,
-    target_fleets,
 )
 
 __all__ = ["EXIT_INTERRUPTED", "EXIT_REFUSED", "MAX_KEY_BYTES", "MAX_PUBLISHERS",
-           "ReceivedMessages", "live_refusal", "received_messages", "run_replay",
-           "target_fleets"]
+           "ReceivedMessages", "live_refusal", "run_replay"]
 
 _PROGRESS_EVERY = 200
 """Messages read between two progress updates."""
@@ -121,12 +119,6 @@ class ReceivedMessages:
                     continue
                 m = dataclasses.replace(m, topic=topic, data=data, raw=False)
             yield m
-
-
-def received_messages(messages: Iterable[LoggedMessage]) -> tuple[list[LoggedMessage], int]:
-    """``ReceivedMessages`` as a list, and how many raw ones had a damaged envelope."""
-    received = ReceivedMessages(messages)
-    return list(received), received.damaged
 
 
 def _open(log_path: Path | Sequence[Path]) -> LogReader | LogSet:
