@@ -467,6 +467,9 @@ def build_parser() -> argparse.ArgumentParser:
     for a in actions.choices.values():
         a.add_argument("--fleet", help="fleet name (default: the one fleet alive on the "
                                        "router; with several, they are listed)")
+        a.add_argument("--timeout-s", type=_positive_float,
+                       help="wait this long for the supervisor's answer (default: "
+                            "$FORMATION_REPLY_TIMEOUT_S, else 5 s)")
         network(a)
     p.set_defaults(func=_cmd_command)
 

@@ -22,6 +22,8 @@ from unittest import mock
 import pytest
 import zenoh
 
+from supervisor.live.command_cmd import REPLY_TIMEOUT_ENV
+
 
 class UnmarkedFleetTestError(RuntimeError):
     """An unmarked test started a process or a session."""
@@ -72,14 +74,25 @@ _NICE = 19
 """The background worker's niceness: CFS then gives a fleet's processes (niceness 0)
 some 98 % of a contended core. The processes an untimed fleet test starts inherit it."""
 
+_BACKGROUND_REPLY_TIMEOUT_S = "60"
+"""How long ``formation command`` and the view wait for a supervisor in the background
+(``FORMATION_REPLY_TIMEOUT_S``, which its processes inherit). At niceness 19 beside a timed
+fleet that fills both cores, a supervisor, its router and the asking session get some
+1.5 % of a core each: a 5 s wait ran out in CI (``test_view``'s bad set, session 7), and
+with the two cores kept busy a whole test starved for minutes. A supervisor that never
+answers still fails the test, a minute later."""
+
 
 def _yield_to_the_fleets(item: pytest.Item) -> None:
     """Lower this process to the lowest priority before its first background test, when
     it is a pytest-xdist worker (which, by the groups above, then runs no timed test): a
-    real-time fleet beside a busy core skipped ticks (CI: 136 of 301)."""
-    if (_group(item) == BACKGROUND and "PYTEST_XDIST_WORKER" in os.environ
-            and os.getpriority(os.PRIO_PROCESS, 0) < _NICE):
+    real-time fleet beside a busy core skipped ticks (CI: 136 of 301). Its waits for a
+    supervisor's answer grow to match."""
+    if _group(item) != BACKGROUND or "PYTEST_XDIST_WORKER" not in os.environ:
+        return
+    if os.getpriority(os.PRIO_PROCESS, 0) < _NICE:
         os.setpriority(os.PRIO_PROCESS, 0, _NICE)
+    os.environ[REPLY_TIMEOUT_ENV] = _BACKGROUND_REPLY_TIMEOUT_S
 
 
 @pytest.hookimpl(wrapper=True)

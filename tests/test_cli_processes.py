@@ -160,9 +160,9 @@ def test_command_status_of_a_fleet_not_there_names_the_ones_that_are(router: str
         _StandIn(session, "other", stack)
         wait_alive(session, alive_key("other", "supervisor", "supervisor"))
         result = formation("command", "status", "--fleet", "paper", "--connect", router,
-                           timeout_s=60)
+                           "--timeout-s", "2", timeout_s=60)
     assert result.returncode == 1
-    assert "no supervisor of fleet 'paper' answered" in result.stderr
+    assert "no supervisor of fleet 'paper' answered within 2 s" in result.stderr
     assert "fleets alive there: other" in result.stderr
 
 

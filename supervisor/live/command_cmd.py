@@ -18,12 +18,16 @@ config names as the supervisor (``supervisor.json5`` beside the ``--zenoh-config
 (the router's admin space lists them, ``bus.presence.token_holders``; when it cannot be
 read, every replier counts). Two different answers that count are a conflict, reported
 and never taken.
+
+The wait for the answer is ``REPLY_TIMEOUT_S``, or ``--timeout-s``, or the environment's
+``FORMATION_REPLY_TIMEOUT_S`` (which the live view's services use too).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -38,10 +42,35 @@ from bus.presence import alive_roles, canonical_zid, token_holders
 from bus.session import SessionError, client_config, open_session
 from robots.errors import FormationError
 
-__all__ = ["OPTIONS", "REPLY_TIMEOUT_S", "ConflictingAnswersError", "ask_supervisor",
-           "configured_supervisor", "flag_names", "print_status", "run_command"]
+__all__ = ["OPTIONS", "REPLY_TIMEOUT_ENV", "REPLY_TIMEOUT_S", "ConflictingAnswersError",
+           "ReplyTimeoutError", "ask_supervisor", "configured_supervisor", "flag_names",
+           "print_status", "reply_timeout_s", "run_command"]
 
 REPLY_TIMEOUT_S = 5.0
+"""How long a request waits for the supervisor's answer, unless told otherwise."""
+REPLY_TIMEOUT_ENV = "FORMATION_REPLY_TIMEOUT_S"
+"""The environment variable that tells otherwise (seconds)."""
+
+
+class ReplyTimeoutError(FormationError, ValueError):
+    """A ``FORMATION_REPLY_TIMEOUT_S`` that is not a number of seconds more than 0."""
+
+
+def reply_timeout_s() -> float:
+    """The wait for the supervisor's answer: ``FORMATION_REPLY_TIMEOUT_S`` when it is set
+    (and not blank), else ``REPLY_TIMEOUT_S``. Raises ``ReplyTimeoutError`` naming the
+    variable and its value when that is not a finite number of seconds more than 0."""
+    text = os.environ.get(REPLY_TIMEOUT_ENV, "")
+    if not text.strip():
+        return REPLY_TIMEOUT_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        raise ReplyTimeoutError(f"{REPLY_TIMEOUT_ENV}={text!r}: expected a number of "
+                                "seconds more than 0")
+    return value
 
 _FLAGS = {"l_m": "--l-m", "phi": "--phi-deg", "phi_rad": "--phi-deg",
           "duration_s": "--duration-s", "spacing_m": "--spacing-m", "leader": "--leader",
@@ -91,27 +120,39 @@ def configured_supervisor(zenoh_config: Path | None) -> str | None:
     return canonical_zid(zid) if isinstance(zid, str) and zid.strip() else None
 
 
+_RECHECKS = 4
+"""Repliers outside the token's holders for whom the holders are looked up again, at
+most (each look is an admin-space query; a crowd of strangers must not multiply them)."""
+
+
 def _replier(reply: zenoh.Reply) -> str:
     rid = reply.replier_id
     return "" if rid is None else canonical_zid(rid.zid)
 
 
 def _query(session: zenoh.Session, fleet: str, key: str, payload: bytes | None,
-           supervisor: str | None) -> bytes | None:
-    """The supervisor's answer on ``key``: replies from ``supervisor`` (a zenoh id) only,
-    or, without it, from the holders of the fleet's supervisor token (every replier when
-    the router does not say who holds it). None when none of them answered; raises
-    ``ConflictingAnswersError`` when they disagree."""
+           supervisor: str | None, timeout_s: float) -> bytes | None:
+    """The supervisor's answer on ``key`` within ``timeout_s``: replies from
+    ``supervisor`` (a zenoh id) only, or, without it, from the holders of the fleet's
+    supervisor token (every replier when the router does not say who holds it). None when
+    none of them answered; raises ``ConflictingAnswersError`` when they disagree."""
     token = alive_key(fleet, "supervisor", "supervisor")
     trusted = {supervisor} if supervisor is not None else token_holders(session, token)
     answers: dict[str, bytes] = {}
     others: dict[str, bytes] = {}
-    for reply in session.get(key, payload=payload, timeout=REPLY_TIMEOUT_S,
+    rechecked: set[str] = set()
+    for reply in session.get(key, payload=payload, timeout=timeout_s,
                              target=zenoh.QueryTarget.ALL,
                              consolidation=zenoh.ConsolidationMode.NONE):
         if reply.ok is None:
             continue
         who = _replier(reply)
+        if trusted is not None and who not in trusted and supervisor is None and (
+                who not in rechecked and len(rechecked) < _RECHECKS):
+            # The router may list a token a moment after its holder answers (a
+            # supervisor just started): look again at who holds it, once per replier.
+            rechecked.add(who)
+            trusted |= token_holders(session, token) or set()
         if trusted is not None and who not in trusted:
             others.setdefault(who or "unknown", reply.ok.payload.to_bytes())
             continue
@@ -119,8 +160,7 @@ def _query(session: zenoh.Session, fleet: str, key: str, payload: bytes | None,
         if trusted is not None and trusted <= answers.keys():
             break  # every session that counts has answered
     if others and not answers and supervisor is None:
-        # The router may list a token a moment after its holder answers (a supervisor
-        # just started): look once more at who holds it now.
+        # ... or list it only after every reply came: one last look.
         trusted = token_holders(session, token) or set()
         answers = {who: data for who, data in others.items() if who in trusted}
     ignored = others.keys() - answers.keys()
@@ -163,19 +203,19 @@ OPTIONS = {
 
 
 def ask_supervisor(action: str, options: Mapping[str, Any], *, fleet: str, connect: str,
-                   zenoh_config: Path | None) -> bytes | None:
+                   zenoh_config: Path | None, timeout_s: float) -> bytes | None:
     """What ``formation command <action>`` with ``options`` (by the names in ``OPTIONS``;
     one left out is not given) gets from the supervisor: its answer's bytes, or None when
-    none came within ``REPLY_TIMEOUT_S``. Raises ``SessionError`` without a router,
+    none came within ``timeout_s``. Raises ``SessionError`` without a router,
     ``ConflictingAnswersError`` when two sessions answer as the supervisor, differently."""
     config = client_config(connect, extra_config=zenoh_config, wait_for_router=False)
     supervisor = configured_supervisor(zenoh_config)
     with open_session(config) as session:
         if action == "status":
-            return _query(session, fleet, status_key(fleet), None, supervisor)
+            return _query(session, fleet, status_key(fleet), None, supervisor, timeout_s)
         args = SimpleNamespace(action=action, **{k: options.get(k) for k in OPTIONS[action]})
         payload = json.dumps(_request_json(args)).encode()
-        return _query(session, fleet, request_key(fleet), payload, supervisor)
+        return _query(session, fleet, request_key(fleet), payload, supervisor, timeout_s)
 
 
 def print_status(status: FleetStatus, out: TextIO) -> None:
@@ -214,6 +254,7 @@ def run_command(args: Any, out: TextIO | None = None) -> int:
     answer, conflicting answers, or no single fleet to ask."""
     out = out if out is not None else sys.stdout
     fleet: str | None = args.fleet
+    timeout_s: float = args.timeout_s if args.timeout_s is not None else reply_timeout_s()
     config = client_config(args.connect, extra_config=args.zenoh_config, wait_for_router=False)
     supervisor = configured_supervisor(args.zenoh_config)
     try:
@@ -221,10 +262,10 @@ def run_command(args: Any, out: TextIO | None = None) -> int:
             if fleet is None:
                 fleet = _pick_fleet(session, args.connect)
             if args.action == "status":
-                data = _query(session, fleet, status_key(fleet), None, supervisor)
+                data = _query(session, fleet, status_key(fleet), None, supervisor, timeout_s)
             else:
                 data = _query(session, fleet, request_key(fleet),
-                              json.dumps(_request_json(args)).encode(), supervisor)
+                              json.dumps(_request_json(args)).encode(), supervisor, timeout_s)
             others = [] if data is not None else sorted(
                 f for f, roles in alive_roles(session).items()
                 if f != fleet and "supervisor" in roles)
@@ -238,7 +279,7 @@ def run_command(args: Any, out: TextIO | None = None) -> int:
     if data is None:
         hint = f"; fleets alive there: {', '.join(others)}" if others else ""
         print(f"formation command: no supervisor of fleet {fleet!r} answered within "
-              f"{REPLY_TIMEOUT_S:g} s at {args.connect}{hint}", file=sys.stderr)
+              f"{timeout_s:g} s at {args.connect}{hint}", file=sys.stderr)
         return 1
     try:
         if args.action == "status":

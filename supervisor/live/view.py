@@ -62,9 +62,10 @@ from bus.session import SessionError, ShutdownFlag, client_config, open_session
 from robots.scenario import Scenario
 from supervisor.live.command_cmd import (
     OPTIONS,
-    REPLY_TIMEOUT_S,
     ConflictingAnswersError,
+    ReplyTimeoutError,
     ask_supervisor,
+    reply_timeout_s,
 )
 
 __all__ = ["QUEUE_SAMPLES", "LiveView", "Operator", "ViewStats", "advertise_fleet", "run_view"]
@@ -135,8 +136,12 @@ class Operator:
                 "--operator-config <the run's operator.json5>")
         options = _options(action, payload)
         try:
+            timeout_s = reply_timeout_s()
+        except ReplyTimeoutError as exc:
+            raise ServiceFailedError(str(exc)) from None
+        try:
             data = ask_supervisor(action, options, fleet=self.fleet, connect=self.connect,
-                                  zenoh_config=self.config)
+                                  zenoh_config=self.config, timeout_s=timeout_s)
         except SessionError as exc:
             raise ServiceFailedError(f"cannot reach the router at {self.connect}: {exc}"
                                      ) from None
@@ -144,7 +149,7 @@ class Operator:
             raise ServiceFailedError(str(exc)) from None
         if data is None:
             raise ServiceFailedError(f"no supervisor of fleet {self.fleet!r} answered within "
-                                     f"{REPLY_TIMEOUT_S:g} s at {self.connect}")
+                                     f"{timeout_s:g} s at {self.connect}")
         return data
 
     def services(self) -> list[JsonService]:
