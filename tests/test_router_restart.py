@@ -136,6 +136,63 @@ def test_a_router_killed_and_restarted_ends_nothing_and_the_supervisor_goes_on(
     assert "f1" in load_series(record).robots
 
 
+def _logged_within(path: Path, text: str, timeout_s: float) -> tuple[str, str]:
+    """The log at ``path`` and its first whole line holding ``text``, once there is one,
+    read again until then (bounded)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        log = path.read_text(errors="replace")
+        lines = [line for line in log.splitlines(keepends=True)
+                 if text in line and line.endswith("\n")]
+        if lines:
+            return log, lines[0]
+        assert time.monotonic() < deadline, f"no {text!r} in {path.name} in {timeout_s} s"
+        time.sleep(0.05)  # between reads of a log another process writes
+
+
+def test_a_robot_back_after_the_supervisor_still_gets_the_change_put_while_it_was_away(
+    tmp_path: Path, write_scenario: Callable[[str, str], Path],
+    by_hand: Callable[..., subprocess.Popen[bytes]],
+) -> None:
+    # f1 is stopped (SIGSTOP) across a router restart, so it reconnects only after the
+    # supervisor has put it the change due then: the router had no subscriber of f1's to
+    # take it. A loaded machine did the same to f1 at random (the test above, beside a
+    # busy loop). Sent at sim time 5.5, the change falls well after the kill at 3.
+    change = {"at_s": 6.0, "robot": "f1", "l_m": 0.4, "duration_s": 1.0}
+    scenario = write_scenario(_fleet("away", 12.0, commands=[change]), "away")
+    endpoint = free_endpoint()
+    connect = ["--connect", endpoint]
+    router = _router_up(endpoint, by_hand)
+    supervisor = by_hand("supervisor", str(scenario), *connect, name="supervisor")
+    leader, f1 = (by_hand("robot", str(scenario), "--id", rid, *connect, name=rid)
+                  for rid in ("leader", "f1"))
+    watch = FleetWatcher(endpoint, "away")
+    log_path = tmp_path / "supervisor.log"
+    try:
+        watch.wait_for(lambda s: s.robot_id == "f1" and s.sim_time_s >= 3.0, 60.0)
+        f1.send_signal(signal.SIGSTOP)
+        try:
+            router.kill()
+            router.wait()
+            threading.Event().wait(OUTAGE_S)
+            router = _router_up(endpoint, by_hand)
+            log, sent = _logged_within(log_path, '"robot_id":"f1"', 60.0)
+            assert "router back" in log.split(sent)[0], log  # put with f1 still away
+            assert json.loads(sent.split("sent ", 1)[1])["l_m"] == 0.4, sent
+            stopped_at = len(watch.states)
+        finally:
+            f1.send_signal(signal.SIGCONT)
+        watch.wait_for(lambda s: s.robot_id == "f1" and s.reference is not None
+                       and s.reference.l_m == pytest.approx(0.4), after=stopped_at,
+                       timeout_s=30.0)
+        assert supervisor.wait(timeout=60) == 0
+        assert leader.wait(timeout=30) == 0 and f1.wait(timeout=30) == 0
+    finally:
+        watch.__exit__()
+    log = log_path.read_text(errors="replace")
+    assert "sent f1 again the 1 command put since it went away" in log, log
+
+
 def test_formation_run_restarts_a_killed_router_under_its_restart_rule_and_says_so(
     tmp_path: Path, write_scenario: Callable[[str, str], Path],
 ) -> None:

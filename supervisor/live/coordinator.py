@@ -111,14 +111,14 @@ _RECONNECT_GRACE_S = DEFAULT_LEASE_MS / 1000
 """After the router came back, how long a member that has not reconnected yet is still
 counted alive (clients reconnect by themselves within about 0.3 s)."""
 _LIVELINESS_QUERY_TIMEOUT_S = 2.0
-_RESEND_BEFORE_LOSS_S = 1.0
-"""Commands put this long before the router was found gone are put again once it is back
-(a SIGKILLed router is noticed within milliseconds; a loaded machine's scheduling adds
-the rest)."""
-_RECENT_COMMANDS = 1024
-"""The latest commands remembered for that."""
 """How long asking the router who is alive may take after a reconnection (it answers in
 about a millisecond; the bound is for a router that goes again meanwhile)."""
+_RESEND_BEFORE_LOSS_S = 1.0
+"""Commands put this long before the router was found gone, or before a robot's token
+went, are put again once the router, or the robot, is back (a SIGKILLed router is noticed
+within milliseconds; a loaded machine's scheduling adds the rest)."""
+_RECENT_COMMANDS = 1024
+"""The latest commands remembered for that."""
 
 
 def requested_change(request: SetRequest | ShapeRequest) -> FollowerChange | ShapeChange:
@@ -192,6 +192,11 @@ class _Knowledge:
     reconnecting: set[tuple[str, str]] = field(default_factory=set)
     """Members given a lease to come back after the router came back (asked once more by
     name before they are declared gone: word of a return may not reach this session)."""
+    away_since: dict[str, float] = field(default_factory=dict)
+    """Per robot whose token went and has not come back, the monotonic time it went."""
+    resend_to: dict[str, float] = field(default_factory=dict)
+    """Per robot whose token came back, the monotonic time from which the commands put to
+    it are to be put again (``Supervisor.confirm_departures`` does, outside the callback)."""
     returned: set[tuple[str, str]] = field(default_factory=set)
     """(role, name) of each member whose token came back since the link was last lost and
     has not gone again: its PUT may arrive before the fresh liveliness query is answered,
@@ -287,8 +292,16 @@ class Supervisor:
                 self.known.leaving.pop((role, info.name), None)
                 self.known.returned.add((role, info.name))
                 self.known.reconnecting.discard((role, info.name))
+                went = self.known.away_since.pop(info.name, None) if role == "robot" else None
+                if went is not None:
+                    # What was put to it while it was away went nowhere (a router holds no
+                    # subscriber of a client that has not reconnected yet).
+                    self.known.resend_to[info.name] = min(
+                        went, self.known.resend_to.get(info.name, went))
             else:
                 self.known.returned.discard((role, info.name))
+                if role == "robot":
+                    self.known.away_since.setdefault(info.name, time.monotonic())
                 # Zenoh drops every token when this session loses its router, sometimes a
                 # moment before the session says the router is gone: a token is only
                 # gone once its grace is over with the router still there.
@@ -315,6 +328,9 @@ class Supervisor:
             self._note_link()
             if not self.known.linked:
                 return
+            for robot_id, went in self.known.resend_to.items():
+                self._send_again_since(went - _RESEND_BEFORE_LOSS_S, robot_id)
+            self.known.resend_to.clear()
             for (role, name), deadline in list(self.known.leaving.items()):
                 if now < deadline:
                     continue
@@ -378,7 +394,13 @@ class Supervisor:
                     if (role, name) not in self.known.returned:
                         self.known.leaving[(role, name)] = back_by
                         self.known.reconnecting.add((role, name))
+                        if role == "robot":
+                            self.known.away_since.setdefault(name, self.known.lost_link_at)
                 members.update(alive.get(role, set()))
+            for name in alive.get("robot", set()):
+                # Reachable now: what is put from here on reaches it, and what was put
+                # before the loss was noticed is put again just below.
+                self.known.away_since.pop(name, None)
             for role, names in alive.items():
                 self.known.alive.setdefault(role, set()).update(names)
             self.known.linked = True
@@ -485,16 +507,24 @@ class Supervisor:
             )
             log.info("sent %s", cmd.model_dump_json())
 
-    def _send_again_since(self, since: float) -> None:
-        """Put again every command put since monotonic time ``since`` (the lock held): a
-        put in the moment before the session noticed its router gone went nowhere, and a
-        robot takes a command it has already taken once (``robots.node.robot``)."""
-        again = [cmd for at, cmd in self.known.recent if at >= since]
+    def _send_again_since(self, since: float, robot_id: str | None = None) -> None:
+        """Put again every command put since monotonic time ``since`` (to ``robot_id``
+        only, when given; the lock held): a put in the moment before the session noticed
+        its router gone, or while a robot was away, went nowhere, and a robot takes a
+        command it has already taken once (``robots.node.robot``)."""
+        again = [cmd for at, cmd in self.known.recent
+                 if at >= since and robot_id in (None, cmd.robot_id)]
         for cmd in again:
             self._put(command_key(self.fleet, cmd.robot_id), cmd.model_dump_json().encode())
-        if again:
+        if not again:
+            return
+        plural = "" if len(again) == 1 else "s"
+        if robot_id is None:
             log.info("sent again the %d command%s put in the %g s before the router was "
-                     "lost", len(again), "" if len(again) == 1 else "s", _RESEND_BEFORE_LOSS_S)
+                     "lost", len(again), plural, _RESEND_BEFORE_LOSS_S)
+        else:
+            log.info("sent %s again the %d command%s put since it went away", robot_id,
+                     len(again), plural)
 
     def _on_request(self, query: zenoh.Query) -> None:
         raw = b"" if query.payload is None else query.payload.to_bytes()
