@@ -137,15 +137,12 @@ class Operator:
         options = _options(action, payload)
         try:
             timeout_s = reply_timeout_s()
-        except ReplyTimeoutError as exc:
-            raise ServiceFailedError(str(exc)) from None
-        try:
             data = ask_supervisor(action, options, fleet=self.fleet, connect=self.connect,
                                   zenoh_config=self.config, timeout_s=timeout_s)
         except SessionError as exc:
             raise ServiceFailedError(f"cannot reach the router at {self.connect}: {exc}"
                                      ) from None
-        except ConflictingAnswersError as exc:
+        except (ConflictingAnswersError, ReplyTimeoutError) as exc:
             raise ServiceFailedError(str(exc)) from None
         if data is None:
             raise ServiceFailedError(f"no supervisor of fleet {self.fleet!r} answered within "
