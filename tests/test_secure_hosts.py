@@ -418,7 +418,9 @@ def test_under_secure_a_hosts_launcher_counts_the_routers_it_reaches_and_a_recor
                 assert arrived.wait(LINK_TIMEOUT_S), "recorder-b's own token never reached a"
                 token.undeclare()
                 forged.undeclare()
-            assert tokens == [own], tokens
+            # The own token may come twice (the subscriber's history and the live PUT
+            # can both carry it); the forged one must never come.
+            assert set(tokens) == {own}, tokens
             # Host a's router stopped: b's launcher hears its own router alone.
             linked.routers["a"].terminate()
             linked.routers["a"].wait(timeout=10)
